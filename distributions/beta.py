@@ -1,0 +1,143 @@
+"""Beta policy distributions with implicit reparameterization gradients.
+
+Both classes are the Beta(alpha, beta) density on (0, 1) (paper, Sec. 3) and differ only in
+how ``rsample`` obtains dz/dalpha and dz/dbeta:
+
+* :class:`BetaOMT` -- PyTorch's ``Beta.rsample``, whose backward is the optimal-mass-transport
+  implicit gradient of Jankowiak & Obermeyer (2018) (paper's "SAC-Beta-OMT").
+* :class:`BetaAD` -- z = g1 / (g1 + g2) with g_i ~ Gamma(conc_i, 1), whose gradient is the
+  implicit reparameterization gradient of Figurnov et al. (2018), obtained by forward-mode
+  differentiation of the regularised incomplete gamma function (paper's "SAC-Beta-AD").
+  The default backend asks TensorFlow Probability for the sample and both derivatives through
+  a NumPy bridge; ``backend="torch"`` computes the same estimator natively (no TensorFlow).
+
+Samples are clamped to ``[1e-7, 1 - 1e-7]`` (paper, Table 3: "Beta sample interval"); a clamped
+sample carries zero gradient.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import torch
+from torch.distributions import Beta, constraints
+
+SAMPLE_EPS = 1e-7
+"""Beta samples are clipped to [SAMPLE_EPS, 1 - SAMPLE_EPS] (paper, Table 3)."""
+
+AD_BACKENDS = ("tfp", "torch")
+
+
+class NonFiniteGradientError(FloatingPointError):
+    """Raised when an implicit-reparameterization derivative is NaN or infinite."""
+
+
+def clamp_sample(z: torch.Tensor) -> torch.Tensor:
+    """Clamp a Beta sample to the paper's interval (Table 3); clamped entries get zero gradient."""
+    return z.clamp(SAMPLE_EPS, 1.0 - SAMPLE_EPS)
+
+
+class BetaOMT(Beta):
+    """Beta distribution whose ``rsample`` uses PyTorch's OMT implicit gradient, clamped."""
+
+    arg_constraints = {
+        "concentration1": constraints.positive,
+        "concentration0": constraints.positive,
+    }
+    support = constraints.unit_interval
+    has_rsample = True
+
+    def rsample(self, sample_shape: torch.Size | tuple[int, ...] = torch.Size()) -> torch.Tensor:
+        """Draw ``sample_shape + batch_shape`` samples; gradient: OMT (Jankowiak & Obermeyer)."""
+        return clamp_sample(super().rsample(sample_shape))
+
+
+class _BridgeSample(torch.autograd.Function):
+    """z ~ Beta(a, b) with externally computed per-element derivatives dz/da, dz/db.
+
+    ``sampler(a, b, need_grad)`` returns ``(z, dz_da, dz_db)`` with the shape of ``a``
+    (derivatives ``None`` when ``need_grad`` is false). Backward multiplies the incoming
+    gradient by the saved derivatives (the implicit reparameterization chain rule, Eq. (9)).
+    """
+
+    @staticmethod
+    def forward(ctx: Any, a: torch.Tensor, b: torch.Tensor, sampler: Any) -> torch.Tensor:  # type: ignore[override]
+        need_grad = ctx.needs_input_grad[0] or ctx.needs_input_grad[1]
+        z, da, db = sampler(a.detach(), b.detach(), need_grad)
+        if need_grad:
+            inside = (z >= SAMPLE_EPS) & (z <= 1.0 - SAMPLE_EPS)
+            da = torch.where(inside, da, torch.zeros_like(da))
+            db = torch.where(inside, db, torch.zeros_like(db))
+            if not bool(torch.isfinite(da).all() & torch.isfinite(db).all()):
+                bad = (~torch.isfinite(da)) | (~torch.isfinite(db))
+                i = int(bad.flatten().nonzero()[0])
+                raise NonFiniteGradientError(
+                    f"non-finite Beta-AD derivative at alpha={a.flatten()[i].item():.6g}, "
+                    f"beta={b.flatten()[i].item():.6g}, z={z.flatten()[i].item():.6g}"
+                )
+            ctx.save_for_backward(da, db)
+        return z
+
+    @staticmethod
+    def backward(ctx: Any, grad_z: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, None]:  # type: ignore[override]
+        da, db = ctx.saved_tensors
+        return grad_z * da, grad_z * db, None
+
+
+def _sampler_for(backend: str) -> Any:
+    """Return the (a, b, need_grad) -> (z, da, db) sampler of an AD backend."""
+    if backend == "tfp":
+        from distributions import tfp_bridge
+
+        return tfp_bridge.sample_beta_with_grads
+    if backend == "torch":
+        from distributions import gamma_ad
+
+        return gamma_ad.sample_beta_with_grads
+    raise ValueError(f"unknown AD backend {backend!r}; choose from {AD_BACKENDS}")
+
+
+class BetaAD(Beta):
+    """Beta distribution whose ``rsample`` uses the AD implicit gradient (Figurnov et al.).
+
+    :param concentration1: alpha (> 0).
+    :param concentration0: beta (> 0).
+    :param backend: ``"tfp"`` (TensorFlow Probability's gamma sampler and ``random_gamma_grad``,
+        the paper's reference implementation) or ``"torch"`` (the same estimator in PyTorch).
+    """
+
+    arg_constraints = {
+        "concentration1": constraints.positive,
+        "concentration0": constraints.positive,
+    }
+    support = constraints.unit_interval
+    has_rsample = True
+
+    def __init__(
+        self,
+        concentration1: torch.Tensor,
+        concentration0: torch.Tensor,
+        backend: str = "tfp",
+        validate_args: bool | None = None,
+    ) -> None:
+        if backend not in AD_BACKENDS:
+            raise ValueError(f"unknown AD backend {backend!r}; choose from {AD_BACKENDS}")
+        self.backend = backend
+        super().__init__(concentration1, concentration0, validate_args=validate_args)
+
+    def expand(self, batch_shape: torch.Size, _instance: BetaAD | None = None) -> BetaAD:
+        new = self._get_checked_instance(BetaAD, _instance)
+        new.backend = self.backend
+        return super().expand(batch_shape, _instance=new)  # type: ignore[return-value]
+
+    def rsample(self, sample_shape: torch.Size | tuple[int, ...] = torch.Size()) -> torch.Tensor:
+        """Draw ``sample_shape + batch_shape`` samples with AD implicit gradients, clamped."""
+        shape = self._extended_shape(torch.Size(sample_shape))
+        a = self.concentration1.expand(shape)
+        b = self.concentration0.expand(shape)
+        z = _BridgeSample.apply(a, b, _sampler_for(self.backend))
+        return clamp_sample(z)
+
+    def sample(self, sample_shape: torch.Size | tuple[int, ...] = torch.Size()) -> torch.Tensor:
+        with torch.no_grad():
+            return self.rsample(sample_shape)

@@ -1,0 +1,121 @@
+"""Per-epoch checkpoints that survive SIGKILL (issue: runs that survive being killed).
+
+Layout inside a run directory::
+
+    checkpoint.pt          networks, optimisers, alpha, RNG states, counters (atomic rename)
+    buffer/chunk_00042.pt  transitions added since the previous checkpoint (append-only)
+
+The replay buffer (up to 10^6 transitions) is not rewritten each epoch: every checkpoint first
+writes, atomically, the chunk of transitions added since the previous one, then the checkpoint
+that records how many chunks are valid. A crash between the two leaves an unreferenced chunk
+that the next resume deletes, so the previous checkpoint stays consistent.
+"""
+
+from __future__ import annotations
+
+import glob
+import io
+import os
+from typing import Any
+
+import numpy as np
+import torch
+from tianshou.data import ReplayBuffer
+
+from harness.io import atomic_write
+
+CHECKPOINT = "checkpoint.pt"
+BUFFER_DIR = "buffer"
+FORMAT_VERSION = 1
+
+
+class CheckpointError(RuntimeError):
+    """A checkpoint is missing, unreadable or does not match the requested run."""
+
+
+def _torch_save_atomic(path: str, obj: Any) -> None:
+    def write(fh: Any) -> None:
+        buf = io.BytesIO()
+        torch.save(obj, buf)
+        fh.write(buf.getbuffer())
+
+    atomic_write(path, write)
+
+
+def _chunk_path(run_dir: str, k: int) -> str:
+    return os.path.join(run_dir, BUFFER_DIR, f"chunk_{k:05d}.pt")
+
+
+class BufferChunks:
+    """Incremental, append-only persistence of a single (non-vector) ReplayBuffer."""
+
+    def __init__(self, run_dir: str) -> None:
+        self.run_dir = run_dir
+        self.n_chunks = 0
+        self.saved_total = 0  # transitions ever added when the last chunk was written
+
+    def save_new(self, buffer: ReplayBuffer, total_added: int) -> None:
+        """Write the transitions added since the last call as one chunk."""
+        new = min(total_added - self.saved_total, buffer.maxsize)
+        if new <= 0:
+            return
+        end = buffer._insertion_idx
+        idx = (np.arange(end - new, end) % buffer.maxsize).astype(int)
+        os.makedirs(os.path.join(self.run_dir, BUFFER_DIR), exist_ok=True)
+        _torch_save_atomic(_chunk_path(self.run_dir, self.n_chunks), buffer._meta[idx])
+        self.n_chunks += 1
+        self.saved_total = total_added
+
+    def state(self) -> dict[str, int]:
+        return {"n_chunks": self.n_chunks, "saved_total": self.saved_total}
+
+    def restore(self, state: dict[str, int], buffer: ReplayBuffer) -> None:
+        """Refill ``buffer`` from the chunks a checkpoint references; drop later ones."""
+        self.n_chunks, self.saved_total = state["n_chunks"], state["saved_total"]
+        for k in range(self.n_chunks):
+            batch = torch.load(_chunk_path(self.run_dir, k), weights_only=False)
+            chunk = ReplayBuffer(len(batch))
+            chunk.set_batch(batch)
+            chunk._size = len(batch)
+            buffer.update(chunk)
+        self.discard_unreferenced()
+
+    def discard_unreferenced(self) -> None:
+        """Delete chunks written after the checkpoint in force (crash mid-checkpoint)."""
+        pattern = os.path.join(self.run_dir, BUFFER_DIR, "chunk_*.pt")
+        for path in glob.glob(pattern):
+            if int(os.path.basename(path)[6:11]) >= self.n_chunks:
+                os.unlink(path)
+
+
+def save_checkpoint(run_dir: str, state: dict[str, Any]) -> None:
+    """Atomically write ``checkpoint.pt``."""
+    state = {**state, "format_version": FORMAT_VERSION}
+    _torch_save_atomic(os.path.join(run_dir, CHECKPOINT), state)
+
+
+def load_checkpoint(run_dir: str) -> dict[str, Any]:
+    """Read ``checkpoint.pt``; raises :class:`CheckpointError` if missing or unreadable."""
+    path = os.path.join(run_dir, CHECKPOINT)
+    if not os.path.exists(path):
+        raise CheckpointError(f"no checkpoint to resume in {run_dir}")
+    try:
+        state = torch.load(path, weights_only=False)
+    except Exception as exc:  # noqa: BLE001 - any unpickling failure means unreadable
+        raise CheckpointError(f"unreadable checkpoint {path}: {type(exc).__name__}") from None
+    if not isinstance(state, dict) or state.get("format_version") != FORMAT_VERSION:
+        raise CheckpointError(f"checkpoint {path} has an unknown format")
+    return state
+
+
+IDENTITY_KEYS = ("task", "dist", "ablation", "hidden_sizes", "seed", "log_prob_jacobian")
+
+
+def check_matches(saved: dict[str, Any], current: dict[str, Any]) -> None:
+    """Refuse to resume a checkpoint made with a different task, dist or network."""
+    for key in IDENTITY_KEYS:
+        if saved.get(key) != current.get(key):
+            raise CheckpointError(
+                f"checkpoint mismatch: {key} is {saved.get(key)!r} in the checkpoint, "
+                f"{current.get(key)!r} now"
+            )

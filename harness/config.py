@@ -1,0 +1,204 @@
+"""Command line of ``mujoco_sac.py``: every default is the paper's (Table 3, Sec. 4.2).
+
+Validation turns bad input into :class:`UsageError` (one line, exit code 2, no traceback).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass, field
+from typing import Any
+
+from distributions.beta import AD_BACKENDS
+from distributions.registry import FAMILIES
+
+PAPER_TASKS = ("Ant-v4", "HalfCheetah-v4", "Hopper-v4", "Walker2d-v4")
+
+
+class UsageError(ValueError):
+    """Bad command-line input; reported as one line with exit code 2."""
+
+
+@dataclass
+class Config:
+    """Every resolved setting of a run (written to ``config.json``)."""
+
+    task: str = "Hopper-v4"
+    dist: str = "beta_omt"
+    seed: int = 0
+    ablation: list[str] = field(default_factory=list)
+    ad_backend: str = "tfp"
+    log_prob_jacobian: bool = False
+    hidden_sizes: list[int] = field(default_factory=lambda: [256, 256])
+    actor_lr: float = 1e-3
+    critic_lr: float = 1e-3
+    batch_size: int = 256
+    buffer_size: int = 1_000_000
+    gamma: float = 0.99
+    tau: float = 0.005
+    alpha: float = 0.2
+    auto_alpha: bool = False
+    alpha_lr: float = 3e-4
+    target_entropy: float | None = None
+    updates_per_step: float = 1.0
+    start_steps: int = 10_000
+    total_steps: int = 1_000_000
+    epoch_steps: int = 5_000
+    test_episodes: int = 10
+    device: str = "auto"
+    threads: int = 1
+    logdir: str = "experiments"
+    envpool: bool = True
+    resume: bool = False
+    overwrite: bool = False
+    checkpoint: bool = True
+    checkpoint_buffer: bool = True
+    progress_bar: bool = False
+    check_finite: bool = True
+
+    @property
+    def variant(self) -> str:
+        """Directory name of the variant: dist plus sorted ablation suffixes."""
+        return "-".join([self.dist, *sorted(self.ablation)])
+
+    @property
+    def run_dir(self) -> str:
+        return os.path.join(self.logdir, self.task, self.variant, f"seed_{self.seed}")
+
+    @property
+    def n_epochs(self) -> int:
+        """Epochs after the random warm-up (env steps count the warm-up, see README)."""
+        return -(-(self.total_steps - self.start_steps) // self.epoch_steps)
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str) -> None:  # one line, exit 2, no usage dump
+        self.exit(2, f"{self.prog}: error: {message}\n")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The CLI; defaults are Table 3 of the paper."""
+    d = Config()
+    p = _Parser(
+        prog="mujoco_sac.py",
+        description="SAC with Beta/Normal/TanhNormal policies on MuJoCo (Della Libera, 2023).",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
+    a = p.add_argument
+    a("--task", default=d.task, help=f"MuJoCo task (paper: {', '.join(PAPER_TASKS)})")
+    a("--dist", default=d.dist, help=f"policy family: {', '.join(sorted(FAMILIES))}")
+    a("--seed", type=int, default=d.seed, help="seeds torch, numpy, Python, envs and TF")
+    a("--ablation", nargs="*", default=[], help="Beta ablations: no_clip non_concave softplus")
+    a("--ad-backend", default=d.ad_backend, help=f"Beta-AD gradients: {', '.join(AD_BACKENDS)}")
+    a("--log-prob-jacobian", action="store_true", help="add log|da/dz| of a=2z-1 to log pi")
+    a("--hidden-sizes", type=int, nargs="+", default=d.hidden_sizes, help="MLP widths")
+    a("--actor-lr", type=float, default=d.actor_lr)
+    a("--critic-lr", type=float, default=d.critic_lr)
+    a("--batch-size", type=int, default=d.batch_size)
+    a("--buffer-size", type=int, default=d.buffer_size)
+    a("--gamma", type=float, default=d.gamma, help="discount factor")
+    a("--tau", type=float, default=d.tau, help="target smoothing, every update")
+    a("--alpha", type=float, default=d.alpha, help="temperature (fixed unless --auto-alpha)")
+    a("--auto-alpha", action="store_true", help="tune alpha to a target entropy")
+    a("--alpha-lr", type=float, default=d.alpha_lr, help="Adam lr of log alpha (--auto-alpha)")
+    a("--target-entropy", type=float, default=None, help="default: -action_dim")
+    a("--updates-per-step", type=float, default=d.updates_per_step)
+    a("--start-steps", type=int, default=d.start_steps, help="uniform-random warm-up steps")
+    a("--total-steps", type=int, default=d.total_steps, help="env steps, warm-up included")
+    a("--epoch-steps", type=int, default=d.epoch_steps, help="env steps between evaluations")
+    a("--test-episodes", type=int, default=d.test_episodes, help="episodes per evaluation")
+    a("--device", default=d.device, help="auto, cpu, cuda, cuda:N")
+    a("--threads", type=int, default=d.threads, help="torch/TF threads (0: all cores; 1 is robust when runs share cores)")
+    a("--logdir", default=d.logdir, help="root of {task}/{variant}/seed_{n}/")
+    a("--no-envpool", dest="envpool", action="store_false", help="use gymnasium envs")
+    a("--resume", action="store_true", help="continue from the run's last checkpoint")
+    a("--overwrite", action="store_true", help="delete an existing run directory first")
+    a("--no-checkpoint", dest="checkpoint", action="store_false", help="no per-epoch checkpoint")
+    a(
+        "--no-checkpoint-buffer",
+        dest="checkpoint_buffer",
+        action="store_false",
+        help="keep the replay buffer out of checkpoints (resume refills it)",
+    )
+    a("--progress-bar", action="store_true", help="show Tianshou's tqdm bars")
+    a("--no-check-finite", dest="check_finite", action="store_false", help="skip NaN checks")
+    return p
+
+
+def _require(cond: bool, message: str) -> None:
+    if not cond:
+        raise UsageError(message)
+
+
+def validate(cfg: Config) -> Config:
+    """Check a config for impossible values; raises :class:`UsageError`."""
+    _require(cfg.dist in FAMILIES, f"unknown dist {cfg.dist!r}; choose from {sorted(FAMILIES)}")
+    allowed = FAMILIES[cfg.dist].ablations
+    for opt in cfg.ablation:
+        _require(
+            opt in allowed,
+            f"ablation {opt!r} does not apply to dist {cfg.dist!r}"
+            + (f" (valid: {', '.join(allowed)})" if allowed else " (it has none)"),
+        )
+    _require(len(set(cfg.ablation)) == len(cfg.ablation), "ablation options repeat")
+    _require(cfg.ad_backend in AD_BACKENDS, f"unknown --ad-backend {cfg.ad_backend!r}")
+    positive = {
+        "--batch-size": cfg.batch_size,
+        "--buffer-size": cfg.buffer_size,
+        "--total-steps": cfg.total_steps,
+        "--epoch-steps": cfg.epoch_steps,
+        "--test-episodes": cfg.test_episodes,
+        "--actor-lr": cfg.actor_lr,
+        "--critic-lr": cfg.critic_lr,
+        "--alpha-lr": cfg.alpha_lr,
+        "--updates-per-step": cfg.updates_per_step,
+    }
+    for flag, value in positive.items():
+        _require(value > 0, f"{flag} must be positive, got {value}")
+    _require(all(h > 0 for h in cfg.hidden_sizes), "--hidden-sizes must be positive")
+    _require(cfg.start_steps >= 0, f"--start-steps must be >= 0, got {cfg.start_steps}")
+    _require(cfg.threads >= 0, f"--threads must be >= 0, got {cfg.threads}")
+    _require(
+        cfg.start_steps < cfg.total_steps,
+        f"--start-steps ({cfg.start_steps}) must be below --total-steps ({cfg.total_steps})",
+    )
+    _require(0.0 < cfg.gamma <= 1.0, f"--gamma must be in (0, 1], got {cfg.gamma}")
+    _require(0.0 < cfg.tau <= 1.0, f"--tau must be in (0, 1], got {cfg.tau}")
+    _require(cfg.alpha >= 0.0, f"--alpha must be >= 0, got {cfg.alpha}")
+    _require(not (cfg.resume and cfg.overwrite), "--resume and --overwrite exclude each other")
+    _check_task(cfg.task)
+    _check_device(cfg.device)
+    return cfg
+
+
+def _check_task(task: str) -> None:
+    import gymnasium as gym
+
+    _require(task in gym.registry, f"unknown task {task!r} (paper: {', '.join(PAPER_TASKS)})")
+
+
+def _check_device(device: str) -> None:
+    if device in ("auto", "cpu"):
+        return
+    import torch
+
+    try:
+        dev = torch.device(device)
+    except RuntimeError:
+        raise UsageError(f"invalid --device {device!r}") from None
+    _require(
+        dev.type != "cuda" or torch.cuda.is_available(),
+        f"--device {device} requested but CUDA is not available",
+    )
+
+
+def parse_config(argv: Sequence[str] | None = None) -> Config:
+    """Parse and validate the command line."""
+    ns = build_parser().parse_args(argv)
+    cfg = Config(**vars(ns))
+    return validate(cfg)

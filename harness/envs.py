@@ -1,0 +1,71 @@
+"""Training and test environments: EnvPool when installed, gymnasium otherwise.
+
+One training environment (1 update per step, Table 3) and ``min(test_episodes, 10)`` test
+environments. Seeds: training envs get ``seed``, test envs ``seed + 1`` (so test episodes
+never replay training episodes); both are fixed at creation, so one ``--seed`` determines them.
+"""
+
+from __future__ import annotations
+
+import warnings
+from dataclasses import dataclass
+from typing import Any
+
+import gymnasium as gym
+
+
+@dataclass
+class EnvBundle:
+    """The training and test vector environments with the spaces the networks need."""
+
+    train: Any
+    test: Any
+    observation_space: gym.spaces.Box
+    action_space: gym.spaces.Box
+    backend: str
+
+
+def envpool_available() -> bool:
+    """Whether EnvPool can be imported."""
+    try:
+        import envpool  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
+def _gym_envs(task: str, n: int, seed: int) -> Any:
+    from tianshou.env import DummyVectorEnv
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", DeprecationWarning)
+        envs = DummyVectorEnv([lambda: gym.make(task) for _ in range(n)])
+    envs.seed(seed)
+    return envs
+
+
+def _envpool_envs(task: str, n: int, seed: int) -> Any:
+    import envpool
+
+    return envpool.make_gymnasium(task, num_envs=n, seed=seed)
+
+
+def make_envs(task: str, seed: int, test_envs: int, use_envpool: bool = True) -> EnvBundle:
+    """Build the seeded training (1 env) and test (``test_envs``) environments."""
+    backend = "envpool" if use_envpool and envpool_available() else "gymnasium"
+    make = _envpool_envs if backend == "envpool" else _gym_envs
+    train, test = make(task, 1, seed), make(task, test_envs, seed + 1)
+    seed_action_spaces(train, seed)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", DeprecationWarning)
+        probe = gym.make(task)
+    obs_space, act_space = probe.observation_space, probe.action_space
+    probe.close()
+    return EnvBundle(train, test, obs_space, act_space, backend)
+
+
+def seed_action_spaces(envs: Any, seed: int) -> None:
+    """Seed the action space(s) Tianshou samples the uniform-random warm-up from."""
+    spaces = envs.action_space
+    for i, space in enumerate(spaces if isinstance(spaces, list) else [spaces]):
+        space.seed(seed + i)

@@ -1,0 +1,116 @@
+"""Actor network and the Tianshou ``SACPolicy`` subclass that builds any registered family.
+
+Architecture (paper, Sec. 4.2 and Table 3): a 2x256 ReLU MLP trunk followed by two linear
+heads that output the family's raw parameters (log shifted concentrations for Beta; mean and
+log std for the Gaussians).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any, cast
+
+import gymnasium as gym
+import numpy as np
+import torch
+from tianshou.algorithm.modelfree.sac import SACPolicy
+from tianshou.data import Batch
+from tianshou.data.types import DistLogProbBatchProtocol, ObsBatchProtocol
+from tianshou.utils.net.common import Net
+from torch import nn
+from torch.distributions import Distribution, Independent
+
+from distributions.registry import DistOptions, Family
+
+
+class NonFiniteParameterError(FloatingPointError):
+    """The actor produced NaN or infinite distribution parameters."""
+
+
+class DistributionActor(nn.Module):
+    """obs -> (raw1, raw2): MLP trunk and two linear heads, one value per action dimension."""
+
+    def __init__(self, obs_dim: int, action_dim: int, hidden_sizes: Sequence[int]) -> None:
+        super().__init__()
+        self.preprocess = Net(state_shape=obs_dim, hidden_sizes=list(hidden_sizes))
+        width = self.preprocess.get_output_dim()
+        self.head1 = nn.Linear(width, action_dim)
+        self.head2 = nn.Linear(width, action_dim)
+
+    def forward(
+        self, obs: Any, state: Any = None, info: Any = None
+    ) -> tuple[tuple[torch.Tensor, torch.Tensor], Any]:
+        features, hidden = self.preprocess(obs, state)
+        return (self.head1(features), self.head2(features)), hidden
+
+
+class FamilySACPolicy(SACPolicy):
+    """SAC policy whose action distribution is a registered :class:`Family`.
+
+    log pi(a|s) is the family's log-density of the sample summed over action dimensions. For
+    the Beta families this is the density of z in (0, 1), as in the paper's code; with
+    ``log_prob_jacobian`` the affine map a = 2z - 1 contributes -A log 2 (a constant that
+    changes the entropy bonus, and so the return, in episodic tasks). Deterministic evaluation
+    uses the family's ``eval_action`` (the distribution mean, paper Sec. 4.2).
+    """
+
+    def __init__(
+        self,
+        *,
+        actor: DistributionActor,
+        family: Family,
+        options: DistOptions,
+        action_space: gym.Space,
+        observation_space: gym.Space | None = None,
+        log_prob_jacobian: bool = False,
+        check_finite: bool = True,
+    ) -> None:
+        super().__init__(
+            actor=actor,
+            deterministic_eval=True,
+            action_space=action_space,
+            observation_space=observation_space,
+            action_scaling=True,
+        )
+        self.action_bound_method = family.action_bound_method
+        self.family = family
+        self.options = options
+        self.log_prob_jacobian = log_prob_jacobian
+        self.check_finite = check_finite
+
+    def distribution(self, raw1: torch.Tensor, raw2: torch.Tensor) -> Distribution:
+        """Element-wise distribution of the family for raw head outputs (batch x action)."""
+        return self.family.make(raw1, raw2, self.options)
+
+    def _check(self, dist: Distribution) -> None:
+        for name in dist.arg_constraints:
+            p = getattr(dist, name)
+            if not bool(torch.isfinite(p).all()):
+                raise NonFiniteParameterError(
+                    f"non-finite {self.family.name} {name} "
+                    f"(min {p.min().item():.4g}, max {p.max().item():.4g})"
+                )
+
+    def forward(  # type: ignore[override]
+        self, batch: ObsBatchProtocol, state: Any = None, **kwargs: Any
+    ) -> DistLogProbBatchProtocol:
+        (raw1, raw2), hidden = self.actor(batch.obs, state=state, info=batch.info)
+        base = self.distribution(raw1, raw2)
+        if self.check_finite:
+            self._check(base)
+        dist = Independent(base, 1)
+        if self.deterministic_eval and not self.is_within_training_step:
+            sample = self.family.eval_action(base)
+        else:
+            sample = dist.rsample()
+        log_prob = dist.log_prob(sample).unsqueeze(-1)
+        if self.log_prob_jacobian and self.family.log_abs_det:
+            log_prob = log_prob - self.family.log_abs_det * sample.shape[-1]
+        act = self.family.to_action(sample)
+        result = Batch(logits=(raw1, raw2), act=act, state=hidden, dist=dist, log_prob=log_prob)
+        return cast(DistLogProbBatchProtocol, result)
+
+
+def count_parameters(module: nn.Module) -> int:
+    """Number of trainable parameters of a module."""
+    return int(np.sum([p.numel() for p in module.parameters() if p.requires_grad]))

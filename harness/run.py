@@ -1,0 +1,516 @@
+"""One SAC run: build everything from a :class:`Config`, train, evaluate, write the outputs.
+
+Protocol (paper, Sec. 4.2, Table 3): 10^4 uniform-random warm-up steps, then one gradient
+update per environment step, an evaluation of ``test_episodes`` episodes with the
+distribution mean every ``epoch_steps`` env steps. ``env_step`` counts every environment step,
+the warm-up included, so ``--total-steps 1000000`` is the paper's 10^6 time steps and the
+evaluations fall on 10000, 15000, ..., 1000000.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import shutil
+import subprocess
+import sys
+import time
+from dataclasses import asdict
+from importlib import metadata
+from typing import Any
+
+import torch
+from tianshou.algorithm import SAC
+from tianshou.algorithm.modelfree.sac import AutoAlpha
+from tianshou.algorithm.optim import AdamOptimizerFactory
+from tianshou.data import Collector, ReplayBuffer
+from tianshou.trainer import OffPolicyTrainer, OffPolicyTrainerParams
+from tianshou.utils import TensorboardLogger
+from tianshou.utils.net.common import Net
+from tianshou.utils.net.continuous import ContinuousCritic
+from torch.utils.tensorboard import SummaryWriter
+
+from distributions.beta import NonFiniteGradientError
+from distributions.registry import DistOptions, get_family
+from harness import checkpoint as ckpt
+from harness.config import Config, UsageError
+from harness.envs import EnvBundle, make_envs
+from harness.io import ProgressCSV, check_writable, read_json, write_json
+from harness.policy import DistributionActor, FamilySACPolicy, NonFiniteParameterError
+from harness.seeding import rng_state, seed_everything, set_rng_state
+
+EXIT_OK, EXIT_USAGE, EXIT_DIVERGED = 0, 2, 3
+PACKAGES = ("torch", "tianshou", "gymnasium", "mujoco", "envpool", "numpy", "tensorflow")
+PACKAGES += ("tensorflow-probability",)
+
+
+class DivergenceError(FloatingPointError):
+    """A loss, a gradient or a distribution parameter became NaN or infinite."""
+
+
+DIVERGENCE = (DivergenceError, NonFiniteParameterError, NonFiniteGradientError)
+
+
+def resolve_device(device: str) -> torch.device:
+    """``auto`` picks CUDA when available, else the CPU."""
+    if device == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    return torch.device(device)
+
+
+def resolve_threads(threads: int) -> int:
+    """0 means every core this process may use."""
+    return threads or len(os.sched_getaffinity(0))
+
+
+def provenance() -> dict[str, Any]:
+    """Package versions, git commit and machine facts for ``config.json``."""
+    versions = {}
+    for name in PACKAGES:
+        try:
+            versions[name] = metadata.version(name)
+        except metadata.PackageNotFoundError:
+            versions[name] = None
+    here = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+    def git(*args: str) -> str | None:
+        try:
+            out = subprocess.run(["git", *args], cwd=here, capture_output=True, text=True)
+        except OSError:
+            return None
+        return out.stdout.strip() if out.returncode == 0 else None
+
+    status = git("status", "--porcelain", "--untracked-files=no")
+    return {
+        "versions": versions,
+        "python": sys.version.split()[0],
+        "git_commit": git("rev-parse", "HEAD"),
+        "git_dirty": bool(status) if status is not None else None,
+        "cpu_count": os.cpu_count(),
+        "command": sys.argv,
+    }
+
+
+# ----------------------------------------------------------------------------- building
+
+
+def _critic(obs_dim: int, act_dim: int, hidden: list[int], device: torch.device) -> Any:
+    net = Net(state_shape=obs_dim, action_shape=act_dim, hidden_sizes=hidden, concat=True)
+    return ContinuousCritic(preprocess_net=net).to(device)
+
+
+def build_algorithm(cfg: Config, envs: EnvBundle, device: torch.device) -> SAC:
+    """Tianshou SAC with the chosen family (Table 3 hyperparameters)."""
+    family = get_family(cfg.dist)
+    obs_dim = int(math.prod(envs.observation_space.shape))
+    act_dim = int(math.prod(envs.action_space.shape))
+    actor = DistributionActor(obs_dim, act_dim, cfg.hidden_sizes).to(device)
+    policy = FamilySACPolicy(
+        actor=actor,
+        family=family,
+        options=DistOptions(tuple(sorted(cfg.ablation)), cfg.ad_backend),
+        action_space=envs.action_space,
+        observation_space=envs.observation_space,
+        log_prob_jacobian=cfg.log_prob_jacobian,
+        check_finite=cfg.check_finite,
+    )
+    alpha: float | AutoAlpha = cfg.alpha
+    if cfg.auto_alpha:
+        target = -float(act_dim) if cfg.target_entropy is None else cfg.target_entropy
+        alpha = AutoAlpha(target, math.log(cfg.alpha), AdamOptimizerFactory(lr=cfg.alpha_lr))
+        alpha.to(device)
+    return SAC(
+        policy=policy,
+        policy_optim=AdamOptimizerFactory(lr=cfg.actor_lr),
+        critic=_critic(obs_dim, act_dim, cfg.hidden_sizes, device),
+        critic_optim=AdamOptimizerFactory(lr=cfg.critic_lr),
+        critic2=_critic(obs_dim, act_dim, cfg.hidden_sizes, device),
+        critic2_optim=AdamOptimizerFactory(lr=cfg.critic_lr),
+        tau=cfg.tau,
+        gamma=cfg.gamma,
+        alpha=alpha,
+        n_step_return_horizon=1,
+    )
+
+
+def _grad_check_hook(name: str) -> Any:
+    def hook(optimizer: torch.optim.Optimizer, args: Any, kwargs: Any) -> None:
+        params = [p for group in optimizer.param_groups for p in group["params"]]
+        grads = [p.grad.sum() for p in params if p.grad is not None]
+        if grads and not bool(torch.isfinite(torch.stack(grads)).all()):
+            raise DivergenceError(f"non-finite gradient of the {name}")
+
+    return hook
+
+
+def install_gradient_checks(algo: SAC) -> None:
+    """Raise :class:`DivergenceError` before any optimiser applies a NaN/inf gradient."""
+    names = ["actor", "critic1", "critic2"]
+    for name, opt in zip(names, [algo.policy_optim, algo.critic_optim, algo.critic2_optim]):
+        opt._optim.register_step_pre_hook(_grad_check_hook(name))
+
+
+class HarnessTrainer(OffPolicyTrainer):
+    """Tianshou's off-policy trainer with counters we can set (warm-up offset, resume).
+
+    Training, collection, testing and logging are Tianshou's; this subclass only (1) starts at
+    given counters instead of zero, (2) checks every update's losses for NaN/inf and (3) logs
+    update statistics against ``env_step`` so TensorBoard has one x-axis.
+    """
+
+    def start(self, env_step: int, epoch: int, update_step: int, best: dict | None) -> None:
+        self._env_step, self._epoch, self._start_epoch = env_step, epoch, epoch
+        self._current_update_step = update_step
+        self._start_time = time.time()
+        self._stop_fn_flag = False
+        self._env_episode = 0
+        if best:
+            self._best_score, self._best_reward = best["score"], best["reward"]
+            self._best_reward_std, self._best_epoch = best["reward_std"], best["epoch"]
+
+    def best(self) -> dict[str, float]:
+        return {
+            "score": self._best_score,
+            "reward": self._best_reward,
+            "reward_std": self._best_reward_std,
+            "epoch": self._best_epoch,
+        }
+
+    def initial_test(self) -> Any:
+        return self._test_step(force_update_best=True, log_msg_prefix="Initial test step")[0]
+
+    def _update_moving_avg_stats_and_log_update_data(self, update_stat: Any) -> None:
+        losses = update_stat.get_loss_stats_dict()
+        for key, value in losses.items():
+            if value is not None and not math.isfinite(value):
+                raise DivergenceError(f"non-finite {key} ({value}) at env step {self._env_step}")
+        update_stat.smoothed_loss = self._update_moving_avg_stats_and_get_averaged_data(losses)
+        self._logger.log_update_data(asdict(update_stat), self._env_step)
+
+
+class Run:
+    """Everything one run owns: config, envs, algorithm, buffer, collectors, trainer, files."""
+
+    def __init__(self, cfg: Config) -> None:
+        self.cfg = cfg
+        self.dir = cfg.run_dir
+        self.device = resolve_device(cfg.device)
+        self.threads = resolve_threads(cfg.threads)
+        torch.set_num_threads(self.threads)
+        torch.distributions.Distribution.set_default_validate_args(False)
+        seed_everything(cfg.seed)
+        self.envs = make_envs(cfg.task, cfg.seed, min(cfg.test_episodes, 10), cfg.envpool)
+        self.algo = build_algorithm(cfg, self.envs, self.device)
+        if cfg.check_finite:
+            install_gradient_checks(self.algo)
+        self.buffer = ReplayBuffer(cfg.buffer_size)
+        self.train_collector = Collector(self.algo, self.envs.train, self.buffer)
+        self.test_collector = Collector(self.algo, self.envs.test)
+        self.chunks = ckpt.BufferChunks(self.dir)
+        self.progress = ProgressCSV(os.path.join(self.dir, "progress.csv"))
+        self.train_time = self.test_time = self.wall_offset = 0.0
+        self.refill_steps = 0
+        self.last_test: dict[str, float] = {}
+
+    # -- trainer & logger ------------------------------------------------------------------
+    def make_trainer(self, purge_step: int | None) -> HarnessTrainer:
+        writer = SummaryWriter(self.dir, purge_step=purge_step)
+        self.logger = TensorboardLogger(writer, training_interval=1000, update_interval=1000)
+        params = OffPolicyTrainerParams(
+            training_collector=self.train_collector,
+            test_collector=self.test_collector,
+            max_epochs=self.cfg.n_epochs,
+            epoch_num_steps=self.cfg.epoch_steps,
+            collection_step_num_env_steps=1,
+            test_step_num_episodes=self.cfg.test_episodes,
+            batch_size=self.cfg.batch_size,
+            update_step_num_gradient_steps_per_sample=self.cfg.updates_per_step,
+            logger=self.logger,
+            save_best_fn=lambda algo: self.save_weights("policy_best.pt"),
+            show_progress=self.cfg.progress_bar,
+            verbose=False,
+        )
+        return HarnessTrainer(self.algo, params)
+
+    # -- files -------------------------------------------------------------------------------
+    def save_weights(self, name: str) -> None:
+        state = {"policy": self.algo.policy.state_dict(), "config": self.cfg.to_dict()}
+        ckpt._torch_save_atomic(os.path.join(self.dir, name), state)
+
+    def save_checkpoint(self, trainer: HarnessTrainer) -> None:
+        if not self.cfg.checkpoint:
+            return
+        if self.cfg.checkpoint_buffer:
+            self.chunks.save_new(self.buffer, trainer._env_step)
+        state = {
+            "config": self.cfg.to_dict(),
+            "algorithm": self.algo.state_dict(),
+            "alpha_optim": self._alpha_optim_state(),
+            "rng": rng_state(),
+            "counters": {
+                "env_step": trainer._env_step,
+                "epoch": trainer._epoch,
+                "update_step": trainer._current_update_step,
+            },
+            "best": trainer.best(),
+            "times": {
+                "train": self.train_time,
+                "test": self.test_time,
+                "wall": self.wall_offset + time.time() - self.t0,
+            },
+            "buffer": {
+                "chunks": self.chunks.state() if self.cfg.checkpoint_buffer else None,
+                "insertion_idx": self.buffer._insertion_idx,
+                "size": self.buffer._size,
+            },
+            "last_test": self.last_test,
+            "refill_steps": self.refill_steps,
+        }
+        ckpt.save_checkpoint(self.dir, state)
+
+    def _alpha_optim_state(self) -> Any:
+        alpha = self.algo.alpha
+        return alpha._optim.state_dict() if isinstance(alpha, AutoAlpha) else None
+
+    def restore(self, state: dict[str, Any]) -> None:
+        self.algo.load_state_dict(state["algorithm"])
+        if state["alpha_optim"] is not None:
+            self.algo.alpha._optim.load_state_dict(state["alpha_optim"])
+        times = state["times"]
+        self.train_time, self.test_time, self.wall_offset = (
+            times["train"],
+            times["test"],
+            times["wall"],
+        )
+        self.last_test = state["last_test"]
+        self.refill_steps = state["refill_steps"]
+        chunks = state["buffer"]["chunks"]
+        if chunks is not None and self.cfg.checkpoint_buffer:
+            self.chunks.restore(chunks, self.buffer)
+            self._close_buffer_episode()
+        set_rng_state(state["rng"])
+
+    def _close_buffer_episode(self) -> None:
+        """The episode in flight at the kill is cut: mark its last transition truncated."""
+        if len(self.buffer) == 0:
+            return
+        last = (self.buffer._insertion_idx - 1) % self.buffer.maxsize
+        self.buffer.truncated[last] = True
+        self.buffer.done[last] = True
+        self.buffer._ep_return, self.buffer._ep_len = 0.0, 0
+        self.buffer._ep_start_idx = self.buffer._insertion_idx
+
+    # -- rows --------------------------------------------------------------------------------
+    def record(self, trainer: HarnessTrainer, test: Any, training: Any) -> None:
+        t = {
+            "mean": float(test.returns_stat.mean),
+            "std": float(test.returns_stat.std),
+            "env_step": trainer._env_step,
+        }
+        self.last_test = t
+        row = {
+            "env_step": trainer._env_step,
+            "update_step": trainer._current_update_step,
+            "epoch": trainer._epoch,
+            "wall_time_s": round(self.wall_offset + time.time() - self.t0, 3),
+            "test_return_mean": t["mean"],
+            "test_return_std": t["std"],
+            "test_length_mean": float(test.lens_stat.mean),
+        }
+        if training is not None:
+            row.update(
+                actor_loss=training.actor_loss,
+                critic1_loss=training.critic1_loss,
+                critic2_loss=training.critic2_loss,
+                alpha=training.alpha,
+                alpha_loss=training.alpha_loss,
+            )
+        else:
+            row["alpha"] = self.algo.alpha.value
+        self.progress.append(row)
+
+    def result(self, trainer: HarnessTrainer, status: str, reason: str | None = None) -> dict:
+        trained = trainer._env_step - self.cfg.start_steps
+        best = trainer.best()
+        rows = self.progress.rows()
+        best_row = max(rows, key=lambda r: float(r["test_return_mean"]), default=None)
+        return {
+            "status": status,
+            "reason": reason,
+            "task": self.cfg.task,
+            "dist": self.cfg.dist,
+            "ablation": sorted(self.cfg.ablation),
+            "variant": self.cfg.variant,
+            "seed": self.cfg.seed,
+            "final_return_mean": self.last_test.get("mean"),
+            "final_return_std": self.last_test.get("std"),
+            "final_env_step": self.last_test.get("env_step"),
+            "best_return_mean": best["reward"],
+            "best_env_step": int(best_row["env_step"]) if best_row else None,
+            "last_step": trainer._env_step,
+            "steps_per_s": trained / self.train_time if self.train_time > 0 else None,
+            "train_time_s": round(self.train_time, 3),
+            "test_time_s": round(self.test_time, 3),
+            "wall_time_s": round(self.wall_offset + time.time() - self.t0, 3),
+            "refill_steps": self.refill_steps,
+            "device": str(self.device),
+            "threads": self.threads,
+            "env_backend": self.envs.backend,
+        }
+
+    # -- main loop ---------------------------------------------------------------------------
+    def train(self, resume_state: dict[str, Any] | None) -> int:
+        self.t0 = time.time()
+        cfg = self.cfg
+        if resume_state is None:
+            trainer = self._fresh_start()
+        else:
+            trainer = self._resume(resume_state)
+        try:
+            while trainer._epoch < cfg.n_epochs:
+                self._epoch(trainer)
+        except DIVERGENCE as exc:
+            return self._diverged(trainer, exc)
+        self.save_weights("policy_final.pt")
+        result = self.result(trainer, "finished")
+        write_json(os.path.join(self.dir, "result.json"), result)
+        self.logger.finalize()
+        print(
+            f"finished {cfg.task} {cfg.variant} seed {cfg.seed}: final return "
+            f"{result['final_return_mean']:.1f} at step {result['final_env_step']}, "
+            f"{result['steps_per_s']:.1f} steps/s -> {self.dir}",
+            flush=True,
+        )
+        return EXIT_OK
+
+    def _fresh_start(self) -> HarnessTrainer:
+        cfg = self.cfg
+        self.progress.rewrite([])
+        trainer = self.make_trainer(purge_step=None)
+        self.train_collector.reset()
+        self.train_collector.collect(n_step=cfg.start_steps, random=True)
+        trainer.start(cfg.start_steps, 0, 0, None)
+        t = time.time()
+        test = trainer.initial_test()
+        self.test_time += time.time() - t
+        self.record(trainer, test, None)
+        self.save_checkpoint(trainer)
+        return trainer
+
+    def _resume(self, state: dict[str, Any]) -> HarnessTrainer:
+        self.restore(state)
+        c = state["counters"]
+        self.progress.truncate_after(c["env_step"])
+        trainer = self.make_trainer(purge_step=c["env_step"] + 1)
+        self.train_collector.reset(reset_buffer=False)
+        if not (self.cfg.checkpoint_buffer and state["buffer"]["chunks"] is not None):
+            n = min(self.cfg.start_steps or self.cfg.batch_size, self.cfg.buffer_size)
+            print(f"resume: replay buffer not checkpointed; refilling {n} steps with the current "
+                  "policy (not counted in env_step)", flush=True)
+            self.train_collector.collect(n_step=n)
+            self.refill_steps += n
+        trainer.start(c["env_step"], c["epoch"], c["update_step"], state["best"])
+        print(f"resumed {self.dir} at env step {c['env_step']} (epoch {c['epoch']})", flush=True)
+        return trainer
+
+    def _epoch(self, trainer: HarnessTrainer) -> None:
+        t, test_before = time.time(), self.test_collector.collect_time
+        stats = trainer.execute_epoch()
+        test_dt = self.test_collector.collect_time - test_before
+        self.test_time += test_dt
+        self.train_time += time.time() - t - test_dt
+        self._check_parameters()
+        self.record(trainer, stats.test_collect_stat, stats.training_stat)
+        self.save_checkpoint(trainer)
+
+    def _check_parameters(self) -> None:
+        if not self.cfg.check_finite:
+            return
+        for name, p in self.algo.named_parameters():
+            if not bool(torch.isfinite(p).all()):
+                raise DivergenceError(f"non-finite parameter {name}")
+
+    def _diverged(self, trainer: HarnessTrainer, exc: BaseException) -> int:
+        msg = f"diverged at env step {trainer._env_step}: {exc}"
+        result = self.result(trainer, "diverged", reason=str(exc))
+        write_json(os.path.join(self.dir, "result.json"), result)
+        self.logger.finalize()
+        print(f"mujoco_sac.py: {msg} (last good checkpoint kept)", file=sys.stderr, flush=True)
+        return EXIT_DIVERGED
+
+
+# ----------------------------------------------------------------------------- run directory
+
+
+def prepare_run_dir(cfg: Config) -> dict[str, Any] | None | bool:
+    """Decide fresh start, resume or refusal before anything is written.
+
+    :return: the checkpoint to resume from, ``None`` for a fresh start, or ``False`` when
+        ``--resume`` finds the run already finished (nothing to do).
+    """
+    try:
+        check_writable(cfg.logdir)
+    except OSError as exc:
+        raise UsageError(f"cannot write to --logdir {cfg.logdir!r}: {exc.strerror}") from None
+    d = cfg.run_dir
+    finished = os.path.exists(os.path.join(d, "result.json"))
+    started = os.path.exists(os.path.join(d, "config.json"))
+    if cfg.overwrite:
+        return None
+    if finished and not cfg.resume:
+        raise UsageError(f"run {d} is already finished; pass --overwrite to start it again")
+    if finished:
+        return False
+    if started and not cfg.resume:
+        raise UsageError(f"unfinished run in {d}; pass --resume to continue or --overwrite")
+    if not cfg.resume or not os.path.exists(os.path.join(d, ckpt.CHECKPOINT)):
+        return None
+    state = ckpt.load_checkpoint(d)
+    ckpt.check_matches(state["config"], cfg.to_dict())
+    return state
+
+
+def remove_stale_outputs(run_dir: str) -> None:
+    """A fresh start in an existing directory (``--resume`` before any checkpoint)."""
+    for name in os.listdir(run_dir):
+        path = os.path.join(run_dir, name)
+        if name == ckpt.BUFFER_DIR:
+            shutil.rmtree(path)
+        elif name == ckpt.CHECKPOINT or name.startswith("events.out.tfevents"):
+            os.unlink(path)
+
+
+def write_config(cfg: Config, run: Run) -> None:
+    path = os.path.join(cfg.run_dir, "config.json")
+    history = read_json(path).get("launches", []) if os.path.exists(path) else []
+    info = provenance()
+    history.append({"command": info.pop("command"), "time": time.strftime("%Y-%m-%dT%H:%M:%S")})
+    data = {
+        **cfg.to_dict(),
+        "variant": cfg.variant,
+        "n_epochs": cfg.n_epochs,
+        "resolved_device": str(run.device),
+        "resolved_threads": run.threads,
+        "env_backend": run.envs.backend,
+        "observation_dim": int(math.prod(run.envs.observation_space.shape)),
+        "action_dim": int(math.prod(run.envs.action_space.shape)),
+        **info,
+        "launches": history,
+    }
+    write_json(path, data)
+
+
+def execute(cfg: Config) -> int:
+    """Run (or resume) one configuration; returns the process exit code."""
+    state = prepare_run_dir(cfg)
+    if state is False:
+        print(f"run {cfg.run_dir} already finished; nothing to resume", flush=True)
+        return EXIT_OK
+    if cfg.overwrite and os.path.isdir(cfg.run_dir):
+        shutil.rmtree(cfg.run_dir)
+    os.makedirs(cfg.run_dir, exist_ok=True)
+    if state is None:
+        remove_stale_outputs(cfg.run_dir)
+    run = Run(cfg)
+    write_config(cfg, run)
+    return run.train(state if isinstance(state, dict) else None)

@@ -1,0 +1,35 @@
+#!/usr/bin/env python
+"""SAC with Beta / Normal / TanhNormal policies on MuJoCo (Della Libera, 2023).
+
+    python mujoco_sac.py --task Hopper-v4 --dist beta_omt --seed 0
+
+Defaults are the paper's Table 3; ``python mujoco_sac.py --help`` lists every flag. Exit codes:
+0 finished, 2 bad input (one-line message), 3 diverged (NaN/inf; ``result.json`` says where).
+"""
+
+from __future__ import annotations
+
+import sys
+from collections.abc import Sequence
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Parse, validate and run; bad input exits 2 with one line on stderr."""
+    from harness.checkpoint import CheckpointError
+    from harness.config import UsageError, parse_config
+
+    try:
+        cfg = parse_config(argv)
+        from harness.run import execute
+
+        return execute(cfg)
+    except (UsageError, CheckpointError) as exc:
+        print(f"mujoco_sac.py: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("mujoco_sac.py: interrupted; continue with --resume", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,1109 @@
+#!/usr/bin/env python3
+"""Figures, Table 2 and aggregate statistics of the SAC-Beta paper from a run tree.
+
+Reads only ``{root}/{task}/{variant}/seed_{n}/progress.csv`` (and ``result.json``
+where present) under ``--root`` (default ``experiments/``), and writes to
+``--out`` (default ``{root}/figures/``):
+
+* **Fig. 1** of the paper (``fig1_{task}.{png,pdf}`` per task and the panel
+  figure ``fig1_mujoco.{png,pdf}``): test return vs. environment steps of
+  SAC-Beta-AD, SAC-Beta-OMT, SAC-Normal and SAC-TanhNormal -- "average return
+  +- 2 standard deviations over 5 random seeds, smoothed using a centered
+  moving average with radius 1" (caption of Fig. 1).
+* **Fig. 2** of the paper (``fig2_ablation_Ant-v4.{png,pdf}``): SAC-Beta-OMT
+  and its ``-no_clip``, ``-non_concave``, ``-softplus`` ablations on Ant-v4,
+  drawn the same way (caption of Fig. 2).
+* **Table 2** of the paper (``table2.{md,tex,json}``): final average return
+  +- 2 std over seeds per task x distribution next to the paper's numbers,
+  with the number of seeds and the smallest final env step of each cell; plus
+  the same for the ablation (``table_ablation.{md,tex}``).
+* **Aggregate statistics** (``aggregate.{md,json}``, rliable): IQM and mean of
+  normalised final scores with 95% stratified-bootstrap CIs, and the
+  probability of improvement of SAC-Beta-AD / SAC-Beta-OMT over SAC-TanhNormal.
+  This goes beyond the paper, which reports no aggregate.
+
+Conventions (the paper states none of these, so they are choices made here):
+
+* Seeds are aligned on ``env_step``; at each step the mean and std use the
+  seeds that have that step, so a run that ended early (e.g. the diverging
+  ``no_clip`` ablation, which the paper says "terminates prematurely after
+  ~400k time steps") is drawn up to where it stopped; the legend gives the
+  seed counts and the step where fewer seeds remain.
+* Smoothing is applied to the aggregated mean and std curves (mean +- 2 *
+  smoothed std), as in the Tianshou-derived plotter of the authors' code.
+* std is the sample standard deviation (``ddof=1``) when a cell has >= 2
+  seeds (``--ddof 0`` gives the population std, which is what the authors'
+  Tianshou-derived plotter used for its curves); with a single seed the std is
+  undefined and printed as ``-``.
+* "Final return" of a seed = ``test_return_mean`` of its last evaluation.
+* Aggregate scores are normalised per task by the paper's SAC-TanhNormal
+  final return on that task (Table 2: Ant-v4 5309, HalfCheetah-v4 12198,
+  Hopper-v4 3316, Walker2d-v4 4198).
+
+Problems with the data (missing, partial, malformed runs) produce a
+``PlotWarning`` and the run is left out or drawn as far as it goes; the script
+never fails because of the data. Warnings are also written to ``notes.txt``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import math
+import re
+import sys
+import warnings
+from collections.abc import Iterable, Iterator, Sequence
+from contextlib import contextmanager
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+import paper_results as paper
+
+#: Columns of ``progress.csv`` written by ``mujoco_sac.py`` (output contract).
+PROGRESS_COLUMNS = (
+    "env_step",
+    "update_step",
+    "epoch",
+    "wall_time_s",
+    "test_return_mean",
+    "test_return_std",
+    "test_length_mean",
+    "actor_loss",
+    "critic1_loss",
+    "critic2_loss",
+    "alpha",
+    "alpha_loss",
+)
+#: The columns this script needs.
+REQUIRED_COLUMNS = ("env_step", "test_return_mean")
+#: Top-level directories of the root that are not tasks.
+NON_TASK_DIRS = frozenset({"figures", "logs"})
+
+COLORS = {
+    "beta_ad": "#0072B2",
+    "beta_omt": "#009E73",
+    "normal": "#D55E00",
+    "tanh_normal": "#CC79A7",
+    "beta_omt-no_clip": "#D62728",
+    "beta_omt-non_concave": "#7F3C8D",
+    "beta_omt-softplus": "#E6A000",
+}
+FALLBACK_COLORS = ("#1f77b4", "#ff7f0e", "#2ca02c", "#8c564b", "#7f7f7f", "#17becf")
+
+
+class PlotWarning(UserWarning):
+    """A problem with the data under the root: reported, then worked around."""
+
+
+def warn(message: str) -> None:
+    """Emit a :class:`PlotWarning`."""
+    warnings.warn(message, PlotWarning, stacklevel=2)
+
+
+# --------------------------------------------------------------------------- data
+
+
+@dataclass
+class Run:
+    """One seed of one variant on one task, as read from its directory."""
+
+    task: str
+    variant: str
+    seed: int
+    path: Path
+    env_step: np.ndarray
+    test_return: np.ndarray
+    status: str = "unfinished"
+    result: dict[str, Any] | None = None
+
+    @property
+    def final_step(self) -> int:
+        """env_step of the last evaluation."""
+        return int(self.env_step[-1])
+
+    @property
+    def final_return(self) -> float:
+        """test_return_mean of the last evaluation ("final return", Table 2)."""
+        return float(self.test_return[-1])
+
+
+class MalformedCSV(ValueError):
+    """``progress.csv`` cannot be used."""
+
+
+class NoEvaluations(MalformedCSV):
+    """``progress.csv`` has a header but no evaluation rows yet."""
+
+
+def load_progress(path: Path) -> tuple[np.ndarray, np.ndarray, list[str]]:
+    """Read ``env_step`` and ``test_return_mean`` from a ``progress.csv``.
+
+    Returns ``(env_step, test_return, notes)``, sorted by env_step. Tolerated,
+    with a note: a truncated last line (a run killed while writing), rows with
+    a non-finite return, and repeated env_steps (a resumed run; the last row
+    wins). Anything else wrong raises :class:`MalformedCSV`.
+    """
+    notes: list[str] = []
+    try:
+        with open(path, newline="") as fh:
+            rows = list(csv.reader(fh))
+    except (OSError, UnicodeDecodeError, csv.Error) as exc:
+        raise MalformedCSV(f"cannot read: {exc}") from exc
+    if not rows:
+        raise MalformedCSV("empty file")
+    header = [h.strip() for h in rows[0]]
+    missing = [c for c in REQUIRED_COLUMNS if c not in header]
+    if missing:
+        raise MalformedCSV(f"header lacks {', '.join(missing)}")
+    i_step, i_ret = header.index("env_step"), header.index("test_return_mean")
+    data = [r for r in rows[1:] if any(c.strip() for c in r)]
+    n_headers = sum([c.strip() for c in r] == header for r in data)
+    if n_headers:
+        data = [r for r in data if [c.strip() for c in r] != header]
+        notes.append(f"skipped {n_headers} repeated header line(s)")
+    by_step: dict[int, float] = {}
+    dropped_nonfinite = 0
+    for k, row in enumerate(data):
+        last = k == len(data) - 1
+        try:
+            if len(row) != len(header):
+                raise ValueError(f"{len(row)} fields, header has {len(header)}")
+            step_f = float(row[i_step])
+            ret = float(row[i_ret])
+            if not math.isfinite(step_f) or step_f != int(step_f):
+                raise ValueError(f"env_step {row[i_step]!r}")
+        except ValueError as exc:
+            if last and k > 0:
+                notes.append(f"dropped a truncated last row ({exc})")
+                continue
+            raise MalformedCSV(f"data row {k + 1}: {exc}") from exc
+        if not math.isfinite(ret):
+            dropped_nonfinite += 1
+            continue
+        step = int(step_f)
+        if step in by_step:
+            notes.append(f"repeated env_step {step} (resumed run?): kept the last row")
+        by_step[step] = ret
+    if dropped_nonfinite:
+        notes.append(
+            f"dropped {dropped_nonfinite} row(s) with a non-finite test return"
+        )
+    if not by_step:
+        if not data:
+            raise NoEvaluations("no evaluation rows yet")
+        raise MalformedCSV("no usable data rows")
+    steps = np.array(sorted(by_step), dtype=np.int64)
+    returns = np.array([by_step[int(s)] for s in steps], dtype=float)
+    return steps, returns, notes
+
+
+def _read_result(path: Path) -> dict[str, Any] | None:
+    try:
+        data = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return None
+    return data if isinstance(data, dict) else None
+
+
+def discover_runs(root: Path) -> list[Run]:
+    """Load every ``{root}/{task}/{variant}/seed_{n}/progress.csv``.
+
+    Runs without a usable ``progress.csv`` are left out with a warning; runs
+    without ``result.json`` are kept (status ``unfinished``) with a warning.
+    """
+    runs: list[Run] = []
+    if not root.is_dir():
+        warn(f"root {root} does not exist or is not a directory: nothing to plot")
+        return runs
+    for task_dir in sorted(p for p in root.iterdir() if p.is_dir()):
+        if task_dir.name in NON_TASK_DIRS or task_dir.name.startswith((".", "_")):
+            continue
+        for var_dir in sorted(p for p in task_dir.iterdir() if p.is_dir()):
+            for seed_dir in sorted(p for p in var_dir.iterdir() if p.is_dir()):
+                m = re.fullmatch(r"seed_(\d+)", seed_dir.name)
+                if not m:
+                    continue
+                run = _load_run(task_dir.name, var_dir.name, int(m.group(1)), seed_dir)
+                if run is not None:
+                    runs.append(run)
+    if not runs:
+        warn(f"no runs with a usable progress.csv under {root}")
+    return runs
+
+
+def _load_run(task: str, variant: str, seed: int, run_dir: Path) -> Run | None:
+    name = f"{task}/{variant}/seed_{seed}"
+    csv_path = run_dir / "progress.csv"
+    if not csv_path.is_file():
+        warn(f"{name}: no progress.csv (not started?): left out")
+        return None
+    try:
+        steps, returns, notes = load_progress(csv_path)
+    except NoEvaluations:
+        warn(
+            f"{name}: progress.csv has no evaluations yet (crashed or just started): left out"
+        )
+        return None
+    except MalformedCSV as exc:
+        warn(f"{name}: malformed progress.csv ({exc}): left out")
+        return None
+    for note in notes:
+        warn(f"{name}: {note}")
+    result = _read_result(run_dir / "result.json")
+    if result is None:
+        status = "unfinished"
+        if (run_dir / "result.json").exists():
+            warn(f"{name}: unreadable result.json: treated as unfinished")
+        warn(
+            f"{name}: unfinished (no result.json): used up to env_step {int(steps[-1])}"
+        )
+    else:
+        status = str(result.get("status", "unknown"))
+    return Run(task, variant, seed, run_dir, steps, returns, status, result)
+
+
+def group_runs(runs: Iterable[Run]) -> dict[str, dict[str, list[Run]]]:
+    """``{task: {variant: [runs sorted by seed]}}``."""
+    out: dict[str, dict[str, list[Run]]] = {}
+    for r in runs:
+        out.setdefault(r.task, {}).setdefault(r.variant, []).append(r)
+    for variants in out.values():
+        for lst in variants.values():
+            lst.sort(key=lambda r: r.seed)
+    return out
+
+
+def ordered_tasks(tasks: Iterable[str]) -> list[str]:
+    """The paper's tasks in the paper's order, then any others alphabetically."""
+    tasks = set(tasks)
+    return [t for t in paper.TASKS if t in tasks] + sorted(tasks - set(paper.TASKS))
+
+
+# --------------------------------------------------------------------- statistics
+
+
+def std(values: Sequence[float] | np.ndarray, ddof: int = 1) -> float:
+    """Standard deviation with ``ddof``; ``nan`` when there are <= ddof values."""
+    x = np.asarray(values, dtype=float)
+    if x.size <= ddof:
+        return float("nan")
+    return float(np.std(x, ddof=ddof))
+
+
+def smooth(y: Sequence[float] | np.ndarray, radius: int = 1) -> np.ndarray:
+    """Centred moving average with the given radius (window ``2 * radius + 1``).
+
+    The window shrinks at the ends (mean over the available neighbours), as
+    in the captions of Fig. 1 and Fig. 2 ("centered moving average with
+    radius 1"). ``radius=0`` returns a copy.
+    """
+    y = np.asarray(y, dtype=float)
+    if radius <= 0 or y.size == 0:
+        return y.copy()
+    csum = np.concatenate([[0.0], np.cumsum(y)])
+    idx = np.arange(y.size)
+    lo = np.maximum(idx - radius, 0)
+    hi = np.minimum(idx + radius + 1, y.size)
+    return (csum[hi] - csum[lo]) / (hi - lo)
+
+
+@dataclass
+class Curve:
+    """Seed-aggregated learning curve of one variant on one task."""
+
+    steps: np.ndarray
+    mean: np.ndarray
+    std: np.ndarray
+    n: np.ndarray
+    seeds: list[int]
+    seed_ends: dict[int, int] = field(default_factory=dict)
+
+    @property
+    def n_seeds(self) -> int:
+        """Number of seeds contributing to the curve."""
+        return len(self.seeds)
+
+    def drop_step(self) -> int | None:
+        """First env_step with fewer seeds than the maximum, if any."""
+        below = np.nonzero(self.n < self.n.max())[0]
+        after_max = below[below > int(np.argmax(self.n))]
+        return int(self.steps[after_max[0]]) if after_max.size else None
+
+
+def aggregate_curve(runs: Sequence[Run], ddof: int = 1) -> Curve:
+    """Mean and std of the test return over seeds at every env_step.
+
+    Seeds are aligned on env_step; at each step only the seeds that have it
+    are used (``n`` counts them). The std at a step with fewer than
+    ``ddof + 1`` seeds is ``nan``. No smoothing here (see :func:`smooth`).
+    """
+    steps = np.unique(np.concatenate([r.env_step for r in runs]))
+    mat = np.full((len(runs), steps.size), np.nan)
+    for i, r in enumerate(runs):
+        mat[i, np.searchsorted(steps, r.env_step)] = r.test_return
+    n = np.sum(~np.isnan(mat), axis=0)
+    mean = np.nanmean(mat, axis=0)
+    sd = np.array([std(col[~np.isnan(col)], ddof) for col in mat.T])
+    last = int(steps[-1])
+    ends = {r.seed: r.final_step for r in runs if r.final_step < last}
+    return Curve(steps, mean, sd, n, [r.seed for r in runs], ends)
+
+
+@dataclass
+class Cell:
+    """Final-return statistics of one task x variant (a Table 2 cell)."""
+
+    n: int
+    seeds: list[int]
+    finals: list[float]
+    final_steps: list[int]
+    statuses: list[str]
+    mean: float
+    std: float
+
+    @property
+    def two_std(self) -> float:
+        """Two standard deviations, the +- of the paper's Table 2."""
+        return 2.0 * self.std
+
+    @property
+    def min_step(self) -> int:
+        """Smallest final env_step over the seeds of the cell."""
+        return min(self.final_steps)
+
+    def to_json(self) -> dict[str, Any]:
+        """JSON-serialisable form (``nan`` becomes ``None``)."""
+
+        def f(x: float) -> float | None:
+            return None if math.isnan(x) else x
+
+        return {
+            "n_seeds": self.n,
+            "seeds": self.seeds,
+            "mean": self.mean,
+            "std": f(self.std),
+            "two_std": f(self.two_std),
+            "min_final_env_step": self.min_step,
+            "max_final_env_step": max(self.final_steps),
+            "final_returns": self.finals,
+            "final_env_steps": self.final_steps,
+            "statuses": self.statuses,
+        }
+
+
+def final_cell(runs: Sequence[Run], ddof: int = 1) -> Cell:
+    """Final return (last evaluation of each seed) mean and std over seeds."""
+    finals = [r.final_return for r in runs]
+    return Cell(
+        n=len(runs),
+        seeds=[r.seed for r in runs],
+        finals=finals,
+        final_steps=[r.final_step for r in runs],
+        statuses=[r.status for r in runs],
+        mean=float(np.mean(finals)),
+        std=std(finals, ddof),
+    )
+
+
+def final_table(
+    grouped: dict[str, dict[str, list[Run]]], variants: Sequence[str], ddof: int = 1
+) -> dict[str, dict[str, Cell]]:
+    """``{task: {variant: Cell}}`` for the given variants (cells without runs absent)."""
+    table: dict[str, dict[str, Cell]] = {}
+    for task in ordered_tasks(grouped):
+        row = {
+            v: final_cell(grouped[task][v], ddof)
+            for v in variants
+            if v in grouped[task]
+        }
+        if row:
+            table[task] = row
+    return table
+
+
+def best_variants(row: dict[str, Cell]) -> set[str]:
+    """Variants with the highest mean final return in a row (ties all win)."""
+    if not row:
+        return set()
+    best = max(c.mean for c in row.values())
+    return {v for v, c in row.items() if c.mean == best}
+
+
+# ------------------------------------------------------------------------- tables
+
+
+def _fmt_num(x: float, decimals: int) -> str:
+    if math.isnan(x):
+        return "-"
+    s = f"{x:.{decimals}f}"
+    return "0" if decimals == 0 and s == "-0" else s
+
+
+def _fmt_steps(step: int) -> str:
+    return f"{step / 1000:g}k" if step >= 1000 else str(step)
+
+
+def _std_note(ddof: int) -> str:
+    return (
+        "sample std (ddof=1)"
+        if ddof == 1
+        else f"std with ddof={ddof}" + (" (population std)" if ddof == 0 else "")
+    )
+
+
+def table2_markdown(
+    table: dict[str, dict[str, Cell]],
+    variants: Sequence[str] = paper.DISTS,
+    ddof: int = 1,
+    decimals: int = 0,
+    with_paper: bool = True,
+    title: str = "Table 2",
+) -> str:
+    """Markdown version of Table 2 (ours next to the paper's numbers).
+
+    Each cell: ``mean ± 2·std`` over seeds of the final return, then
+    ``(n=<seeds>, <min final env step>)``; the best mean per row is bold (for
+    this reproduction and, separately, for the paper's columns).
+    """
+    head = ["Environment"]
+    for v in variants:
+        head.append(paper.label(v))
+        if with_paper:
+            head.append(f"{paper.label(v)} (paper)")
+    lines = [
+        f"**{title}** — final average return ± 2 std over seeds "
+        f"(std: {_std_note(ddof)}; final = last evaluation of each seed; "
+        "n = number of seeds, then the smallest final env step among them; "
+        "bold = best mean of the row"
+        + (
+            ", separately for this run and for the paper's Table 2"
+            if with_paper
+            else ""
+        )
+        + ").",
+        "",
+        "| " + " | ".join(head) + " |",
+        "|" + "|".join(["---"] + [":---:"] * (len(head) - 1)) + "|",
+    ]
+    tasks = ordered_tasks(set(table) | (set(paper.TABLE2) if with_paper else set()))
+    for task in tasks:
+        row = table.get(task, {})
+        best = best_variants(row)
+        cells = [task]
+        for v in variants:
+            c = row.get(v)
+            if c is None:
+                cells.append("—")
+            else:
+                m, s = _fmt_num(c.mean, decimals), _fmt_num(c.two_std, decimals)
+                val = f"**{m} ± {s}**" if v in best else f"{m} ± {s}"
+                cells.append(f"{val} (n={c.n}, {_fmt_steps(c.min_step)})")
+            if with_paper:
+                p = paper.TABLE2.get(task, {}).get(v)
+                if p is None:
+                    cells.append("—")
+                else:
+                    pv = f"{p.mean:.0f} ± {p.two_std:.0f}"
+                    bold = paper.TABLE2_BOLD.get(task) == v
+                    cells.append(f"**{pv}**" if bold else pv)
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def _tex_escape(s: str) -> str:
+    return s.replace("_", r"\_")
+
+
+def table2_latex(
+    table: dict[str, dict[str, Cell]],
+    variants: Sequence[str] = paper.DISTS,
+    ddof: int = 1,
+    decimals: int = 0,
+    with_paper: bool = True,
+    caption: str | None = None,
+    label: str = "tab:reproduced_rewards",
+) -> str:
+    """LaTeX version of Table 2 in the paper's style (``$m \\pm s$``, bold best)."""
+    spec = "c|" + "|".join(["cc" if with_paper else "c"] * len(variants))
+    top = [r"\textbf{Environment}"]
+    sub = [""]
+    for v in variants:
+        name = _tex_escape(paper.label(v))
+        if with_paper:
+            top.append(rf"\multicolumn{{2}}{{c}}{{\textbf{{{name}}}}}")
+            sub += ["ours", "paper"]
+        else:
+            top.append(rf"\textbf{{{name}}}")
+    if caption is None:
+        caption = (
+            r"Final average return $\pm$ $2$ standard deviations over seeds "
+            f"({_std_note(ddof)}); in brackets: number of seeds and smallest final "
+            "environment step. Paper: Table 2 of the SAC-Beta paper."
+        )
+
+    def val(m: float, s: float, bold: bool) -> str:
+        ms, ss = _fmt_num(m, decimals), _fmt_num(s, decimals)
+        if bold:
+            return rf"$\mathbf{{{ms}}} \pm \mathbf{{{ss}}}$"
+        return rf"${ms} \pm {ss}$"
+
+    lines = [
+        r"\begin{table}[t]",
+        r"    \centering",
+        rf"    {{\begin{{tabular}}{{{spec}}}",
+        "    " + " & ".join(top) + r" \\",
+    ]
+    if with_paper:
+        lines.append("    " + " & ".join(sub) + r" \\")
+    lines.append(r"    \hline \hline")
+    tasks = ordered_tasks(set(table) | (set(paper.TABLE2) if with_paper else set()))
+    for task in tasks:
+        row = table.get(task, {})
+        best = best_variants(row)
+        cells = [task]
+        for v in variants:
+            c = row.get(v)
+            if c is None:
+                cells.append("--")
+            else:
+                cells.append(
+                    val(c.mean, c.two_std, v in best)
+                    + rf" {{\scriptsize ({c.n}, {_fmt_steps(c.min_step)})}}"
+                )
+            if with_paper:
+                p = paper.TABLE2.get(task, {}).get(v)
+                cells.append(
+                    "--"
+                    if p is None
+                    else val(p.mean, p.two_std, paper.TABLE2_BOLD.get(task) == v)
+                )
+        lines.append("    " + " & ".join(cells) + r" \\")
+    lines += [
+        r"    \hline",
+        r"    \end{tabular}}",
+        r"    \vspace{.5em}",
+        rf"    \caption{{{caption}}}",
+        rf"    \label{{{label}}}",
+        r"\end{table}",
+    ]
+    return "\n".join(lines) + "\n"
+
+
+def table2_json(table: dict[str, dict[str, Cell]], ddof: int) -> dict[str, Any]:
+    """Machine-readable Table 2: our cells and the paper's, per task and variant."""
+    out: dict[str, Any] = {
+        "std": _std_note(ddof),
+        "ddof": ddof,
+        "final": "test_return_mean of the last evaluation of each seed",
+        "tasks": {},
+    }
+    for task in ordered_tasks(set(table) | set(paper.TABLE2)):
+        row: dict[str, Any] = {}
+        for v in sorted(set(table.get(task, {})) | set(paper.TABLE2.get(task, {}))):
+            c = table.get(task, {}).get(v)
+            p = paper.TABLE2.get(task, {}).get(v)
+            row[v] = {
+                "ours": None if c is None else c.to_json(),
+                "paper": None if p is None else {"mean": p.mean, "two_std": p.two_std},
+                "bold": v in best_variants(table.get(task, {})),
+            }
+        out["tasks"][task] = row
+    return out
+
+
+# ------------------------------------------------------------ aggregate (rliable)
+
+
+@contextmanager
+def _global_numpy_seed(seed: int) -> Iterator[None]:
+    """Seed numpy's global RNG (rliable's bootstrap draws from it) and restore it."""
+    state = np.random.get_state()
+    np.random.seed(seed)
+    try:
+        yield
+    finally:
+        np.random.set_state(state)
+
+
+def score_matrix(
+    table: dict[str, dict[str, Cell]], variant: str, tasks: Sequence[str]
+) -> np.ndarray:
+    """Normalised final scores ``(runs, tasks)`` of ``variant``.
+
+    Each task's scores are divided by the paper's SAC-TanhNormal final return
+    (Table 2). When tasks have different numbers of seeds, every task keeps
+    its lowest-numbered ``k`` seeds, ``k`` = the smallest count.
+    """
+    cells = [table[t][variant] for t in tasks]
+    k = min(c.n for c in cells)
+    cols = []
+    for t, c in zip(tasks, cells):
+        order = np.argsort(c.seeds)[:k]
+        norm = paper.normaliser(t)
+        assert norm is not None
+        cols.append(np.asarray(c.finals, dtype=float)[order] / norm)
+    return np.stack(cols, axis=1)
+
+
+def aggregate_statistics(
+    table: dict[str, dict[str, Cell]],
+    reps: int = 2000,
+    seed: int = 0,
+    variants: Sequence[str] = paper.DISTS,
+    baseline: str = paper.NORMALISER_DIST,
+    improvers: Sequence[str] = ("beta_ad", "beta_omt"),
+    min_seeds: int = 2,
+) -> dict[str, Any]:
+    """IQM, mean (95% stratified bootstrap CIs) and probability of improvement.
+
+    Uses rliable on final scores normalised by the paper's SAC-TanhNormal
+    final return per task (see :func:`score_matrix`). Only the paper's tasks
+    with >= ``min_seeds`` seeds of a variant enter that variant's aggregate;
+    the tasks used are listed per entry. The bootstrap is reproducible: numpy's
+    global RNG is seeded with ``seed`` before each estimate (and restored).
+    What cannot be computed (fewer than ``min_seeds`` seeds, no task) is
+    skipped with a warning.
+    """
+    from rliable import library as rly
+    from rliable import metrics
+
+    out: dict[str, Any] = {
+        "normalisation": "final return / paper's SAC-TanhNormal final return (Table 2) "
+        "on the same task: "
+        + ", ".join(f"{t} {paper.normaliser(t):.0f}" for t in paper.TASKS),
+        "bootstrap": {"method": "stratified, percentile", "reps": reps, "seed": seed},
+        "confidence": 0.95,
+        "variants": {},
+        "probability_of_improvement": {},
+    }
+
+    def usable(v: str) -> list[str]:
+        return [
+            t
+            for t in paper.TASKS
+            if v in table.get(t, {}) and table[t][v].n >= min_seeds
+        ]
+
+    def ci(point: Any, interval: Any) -> dict[str, Any]:
+        return {
+            "point": float(np.ravel(point)[0]),
+            "ci": [float(np.ravel(interval)[0]), float(np.ravel(interval)[1])],
+        }
+
+    for v in variants:
+        tasks = usable(v)
+        if not tasks:
+            if any(v in row for row in table.values()):
+                warn(
+                    f"aggregate: {v} has no paper task with >= {min_seeds} seeds: skipped"
+                )
+            continue
+        if len(tasks) < 2:
+            warn(
+                f"aggregate: {v} has only {len(tasks)} task ({tasks[0]}): a per-task estimate"
+            )
+        scores = score_matrix(table, v, tasks)
+        if len({table[t][v].n for t in tasks}) > 1:
+            warn(
+                f"aggregate: {v} has different seed counts per task; "
+                f"{scores.shape[0]} seeds per task used"
+            )
+        entry: dict[str, Any] = {"tasks": tasks, "runs_per_task": int(scores.shape[0])}
+        for name, fn in (
+            ("iqm", metrics.aggregate_iqm),
+            ("mean", metrics.aggregate_mean),
+        ):
+            with _global_numpy_seed(seed):
+                pt, iv = rly.get_interval_estimates(
+                    {v: scores}, lambda s, fn=fn: np.array([fn(s)]), reps=reps
+                )
+            entry[name] = ci(pt[v], iv[v])
+        out["variants"][v] = entry
+
+    for x in improvers:
+        key = f"P({x} > {baseline})"
+        tasks = [t for t in usable(x) if t in usable(baseline)]
+        if not tasks:
+            if any(x in row for row in table.values()) or any(
+                baseline in row for row in table.values()
+            ):
+                warn(
+                    f"aggregate: {key}: no common task with >= {min_seeds} seeds each: skipped"
+                )
+            continue
+        sx, sy = score_matrix(table, x, tasks), score_matrix(table, baseline, tasks)
+        with _global_numpy_seed(seed):
+            pt, iv = rly.get_interval_estimates(
+                {key: [sx, sy]},
+                lambda a, b: np.array([metrics.probability_of_improvement(a, b)]),
+                reps=reps,
+            )
+        out["probability_of_improvement"][key] = {
+            "tasks": tasks,
+            "runs_per_task": [int(sx.shape[0]), int(sy.shape[0])],
+            **ci(pt[key], iv[key]),
+        }
+    return out
+
+
+def aggregate_markdown(agg: dict[str, Any]) -> str:
+    """Markdown rendering of :func:`aggregate_statistics`."""
+    b = agg["bootstrap"]
+    lines = [
+        (
+            "**Aggregate statistics** (rliable; not in the paper). Scores: "
+            f"{agg['normalisation']}. 95% CIs: {b['method']} bootstrap, "
+            f"{b['reps']} reps, seed {b['seed']}."
+        ),
+        "",
+    ]
+    if agg["variants"]:
+        lines += [
+            "| Variant | IQM [95% CI] | Mean [95% CI] | Tasks | Seeds/task |",
+            "|---|:---:|:---:|---|:---:|",
+        ]
+        for v, e in agg["variants"].items():
+            iqm, mean = e["iqm"], e["mean"]
+            lines.append(
+                f"| {paper.label(v)} | {iqm['point']:.3f} [{iqm['ci'][0]:.3f}, "
+                f"{iqm['ci'][1]:.3f}] | {mean['point']:.3f} [{mean['ci'][0]:.3f}, "
+                f"{mean['ci'][1]:.3f}] | {', '.join(e['tasks'])} | {e['runs_per_task']} |"
+            )
+    else:
+        lines.append("No variant has enough seeds for aggregate statistics.")
+    lines.append("")
+    if agg["probability_of_improvement"]:
+        lines += ["| Comparison | P(improvement) [95% CI] | Tasks |", "|---|:---:|---|"]
+        for k, e in agg["probability_of_improvement"].items():
+            lines.append(
+                f"| {k} | {e['point']:.3f} [{e['ci'][0]:.3f}, {e['ci'][1]:.3f}] "
+                f"| {', '.join(e['tasks'])} |"
+            )
+    else:
+        lines.append("Probability of improvement: not enough seeds.")
+    return "\n".join(lines) + "\n"
+
+
+# ------------------------------------------------------------------------ figures
+
+
+def _color(variant: str, index: int) -> str:
+    return COLORS.get(variant, FALLBACK_COLORS[index % len(FALLBACK_COLORS)])
+
+
+def curve_label(variant: str, curve: Curve) -> str:
+    """Legend text: paper name, seed count, and where fewer seeds remain."""
+    drop = curve.drop_step()
+    if drop is None:
+        return f"{paper.label(variant)} (n={curve.n_seeds})"
+    low = int(curve.n[curve.steps >= drop].min())
+    return f"{paper.label(variant)} (n={curve.n_seeds}; fewer from {_fmt_steps(drop)}, min {low})"
+
+
+def draw_panel(
+    ax: Any,
+    task: str,
+    by_variant: dict[str, list[Run]],
+    variants: Sequence[str],
+    ddof: int = 1,
+    radius: int = 1,
+) -> list[str]:
+    """Draw smoothed mean ± 2 std curves of ``variants`` on ``ax`` (Fig. 1/2 style).
+
+    Returns notes about seeds that ended early (also shown in the legend and
+    with an ``x`` at their last step).
+    """
+    notes = []
+    for i, v in enumerate(variants):
+        runs = by_variant.get(v)
+        if not runs:
+            continue
+        c = aggregate_curve(runs, ddof)
+        m = smooth(c.mean, radius)
+        s = smooth(np.nan_to_num(c.std, nan=0.0), radius)
+        color = _color(v, i)
+        ax.plot(c.steps, m, color=color, lw=1.3, label=curve_label(v, c))
+        ax.fill_between(c.steps, m - 2 * s, m + 2 * s, color=color, alpha=0.2, lw=0)
+        if c.seed_ends:
+            ends = np.array(sorted(set(c.seed_ends.values())))
+            ax.plot(ends, np.interp(ends, c.steps, m), "x", color=color, ms=5)
+            for sd, end in sorted(c.seed_ends.items()):
+                notes.append(
+                    f"{task}/{v}: seed {sd} ends at env_step {end} "
+                    f"(curve continues with the remaining seeds)"
+                )
+    ax.set_title(task)
+    ax.set_xlabel("Environment steps")
+    ax.set_ylabel("Average test return")
+    ax.ticklabel_format(axis="x", style="sci", scilimits=(0, 0))
+    ax.grid(alpha=0.3)
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend(fontsize=6, loc="best")
+    return notes
+
+
+def _save(fig: Any, out: Path, stem: str, formats: Sequence[str]) -> list[Path]:
+    paths = []
+    for fmt in formats:
+        path = out / f"{stem}.{fmt}"
+        fig.savefig(path, dpi=200 if fmt == "png" else None, bbox_inches="tight")
+        paths.append(path)
+    return paths
+
+
+def make_figures(
+    grouped: dict[str, dict[str, list[Run]]],
+    out: Path,
+    ddof: int = 1,
+    radius: int = 1,
+    formats: Sequence[str] = ("png", "pdf"),
+) -> tuple[list[Path], list[str]]:
+    """Write Fig. 1 (per task and all tasks) and Fig. 2 (ablations); return paths, notes."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    written: list[Path] = []
+    notes: list[str] = []
+
+    def figure(
+        stem: str, size: tuple[float, float], draw: Any, grid: tuple[int, int] = (1, 1)
+    ) -> None:
+        nrow, ncol = grid
+        fig, axes = plt.subplots(
+            nrow, ncol, figsize=(size[0] * ncol, size[1] * nrow), squeeze=False
+        )
+        try:
+            draw(axes)
+            fig.tight_layout()
+            written.extend(_save(fig, out, stem, formats))
+        except Exception as exc:  # noqa: BLE001 - a figure must not stop the rest
+            warn(f"{stem}: could not be drawn ({type(exc).__name__}: {exc}): skipped")
+        finally:
+            plt.close(fig)
+
+    fig1_tasks = [
+        t for t in ordered_tasks(grouped) if any(v in grouped[t] for v in paper.DISTS)
+    ]
+    if not fig1_tasks:
+        warn("Fig. 1: no runs of beta_ad/beta_omt/normal/tanh_normal: skipped")
+    for task in fig1_tasks:
+
+        def one(axes: Any, task: str = task) -> None:
+            notes.extend(
+                draw_panel(axes[0, 0], task, grouped[task], paper.DISTS, ddof, radius)
+            )
+
+        figure(f"fig1_{task}", (4.2, 3.2), one)
+    if fig1_tasks:
+        ncol = min(4, len(fig1_tasks))
+        nrow = math.ceil(len(fig1_tasks) / ncol)
+
+        def panels(axes: Any) -> None:
+            for ax, task in zip(axes.flat, fig1_tasks):
+                draw_panel(ax, task, grouped[task], paper.DISTS, ddof, radius)
+            for ax in list(axes.flat)[len(fig1_tasks) :]:
+                ax.set_visible(False)
+
+        figure("fig1_mujoco", (4.2, 3.2), panels, (nrow, ncol))
+        missing = [t for t in paper.TASKS if t not in fig1_tasks]
+        if missing:
+            warn(f"Fig. 1: no runs for {', '.join(missing)}: panels left out")
+
+    groups = ablation_groups(grouped)
+    if grouped and not groups:
+        warn(
+            f"Fig. 2: no ablation runs ({paper.ABLATION_DIST}-<ablation>) "
+            f"on {paper.ABLATION_TASK}: skipped"
+        )
+    for task, base, variants in groups:
+
+        def ablation(
+            axes: Any, task: str = task, base: str = base, vs: Any = variants
+        ) -> None:
+            ax = axes[0, 0]
+            notes.extend(draw_panel(ax, task, grouped[task], vs, ddof, radius))
+            ax.set_title(f"Ablation of {paper.label(base)} on {task}")
+
+        stem = f"fig2_ablation_{task}" + (
+            "" if base == paper.ABLATION_DIST else f"_{base}"
+        )
+        figure(stem, (5.0, 3.6), ablation)
+    return written, notes
+
+
+def ablation_groups(
+    grouped: dict[str, dict[str, list[Run]]],
+) -> list[tuple[str, str, list[str]]]:
+    """``(task, base dist, variants)`` of each task x dist that has ablation runs.
+
+    Variants are the base dist then its ``dist-<ablation>`` variants (the
+    paper's order first). Only tasks/dists with at least one ablation variant.
+    """
+    groups = []
+    for task in ordered_tasks(grouped):
+        names = set(grouped[task])
+        bases = sorted({n.split("-", 1)[0] for n in names if "-" in n})
+        bases.sort(key=lambda b: b != paper.ABLATION_DIST)
+        for base in bases:
+            abl = sorted(n for n in names if n.startswith(base + "-"))
+            known = [f"{base}-{a}" for a in paper.ABLATIONS]
+            abl = [n for n in known if n in abl] + [n for n in abl if n not in known]
+            groups.append((task, base, ([base] if base in names else []) + abl))
+    return groups
+
+
+# --------------------------------------------------------------------------- main
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """Command-line interface of ``plot.py``."""
+    p = argparse.ArgumentParser(
+        description="Fig. 1, Fig. 2, Table 2 and rliable aggregates from a run tree."
+    )
+    p.add_argument(
+        "--root", default="experiments", help="run tree (default: experiments)"
+    )
+    p.add_argument("--out", default=None, help="output dir (default: {root}/figures)")
+    p.add_argument(
+        "--bootstrap-reps", type=int, default=2000, help="bootstrap reps (2000)"
+    )
+    p.add_argument(
+        "--bootstrap-seed", type=int, default=0, help="bootstrap RNG seed (0)"
+    )
+    p.add_argument(
+        "--ddof",
+        type=int,
+        default=1,
+        choices=(0, 1),
+        help="std estimator: 1 = sample std (default), 0 = population std",
+    )
+    p.add_argument(
+        "--smooth-radius", type=int, default=1, help="moving-average radius (1)"
+    )
+    p.add_argument("--decimals", type=int, default=0, help="decimals in the tables (0)")
+    p.add_argument(
+        "--formats", nargs="+", default=["png", "pdf"], help="figure formats"
+    )
+    p.add_argument(
+        "--no-aggregate", action="store_true", help="skip the rliable statistics"
+    )
+    return p
+
+
+def run(args: argparse.Namespace) -> list[Path]:
+    """Do everything ``main`` does (warnings are emitted, not caught); return written paths."""
+    root = Path(args.root)
+    out = Path(args.out) if args.out else root / "figures"
+    out.mkdir(parents=True, exist_ok=True)
+    grouped = group_runs(discover_runs(root))
+    written: list[Path] = []
+
+    table = final_table(grouped, paper.DISTS, args.ddof)
+    md = table2_markdown(table, paper.DISTS, args.ddof, args.decimals)
+    (out / "table2.md").write_text(md, encoding="utf-8")
+    (out / "table2.tex").write_text(
+        table2_latex(table, paper.DISTS, args.ddof, args.decimals), encoding="utf-8"
+    )
+    (out / "table2.json").write_text(
+        json.dumps(table2_json(table, args.ddof), indent=2) + "\n", encoding="utf-8"
+    )
+    written += [out / "table2.md", out / "table2.tex", out / "table2.json"]
+    print(md)
+
+    abl_md, abl_tex = [], []
+    for task, base, variants in ablation_groups(grouped):
+        t = final_table({task: grouped[task]}, variants, args.ddof)
+        title = f"Ablation of {paper.label(base)} on {task} (Fig. 2)"
+        abl_md.append(
+            table2_markdown(t, variants, args.ddof, args.decimals, False, title)
+        )
+        status = {v: _status_counts(c.statuses) for v, c in t.get(task, {}).items()}
+        abl_md.append(
+            "Run status: "
+            + "; ".join(f"{paper.label(v)}: {s}" for v, s in status.items())
+        )
+        abl_tex.append(
+            table2_latex(
+                t,
+                variants,
+                args.ddof,
+                args.decimals,
+                with_paper=False,
+                caption=_tex_escape(title)
+                + r": final average return $\pm$ $2$ standard deviations over seeds.",
+                label=f"tab:ablation_{task}_{base}".lower(),
+            )
+        )
+    if abl_md:
+        (out / "table_ablation.md").write_text(
+            "\n\n".join(abl_md) + "\n", encoding="utf-8"
+        )
+        (out / "table_ablation.tex").write_text("\n".join(abl_tex), encoding="utf-8")
+        written += [out / "table_ablation.md", out / "table_ablation.tex"]
+        print("\n\n".join(abl_md) + "\n")
+
+    figs, notes = make_figures(
+        grouped, out, args.ddof, args.smooth_radius, args.formats
+    )
+    written += figs
+    for note in notes:
+        print(f"note: {note}")
+
+    agg = None
+    if not args.no_aggregate:
+        try:
+            agg = aggregate_statistics(table, args.bootstrap_reps, args.bootstrap_seed)
+        except ImportError as exc:
+            warn(f"aggregate statistics need rliable ({exc}): skipped")
+        except Exception as exc:  # noqa: BLE001 - report, keep the other outputs
+            warn(f"aggregate statistics failed ({type(exc).__name__}: {exc}): skipped")
+    if agg is not None:
+        (out / "aggregate.json").write_text(
+            json.dumps(agg, indent=2) + "\n", encoding="utf-8"
+        )
+        agg_md = aggregate_markdown(agg)
+        (out / "aggregate.md").write_text(agg_md, encoding="utf-8")
+        written += [out / "aggregate.json", out / "aggregate.md"]
+        print(agg_md)
+    (out / "notes.txt").write_text("".join(f"{n}\n" for n in notes), encoding="utf-8")
+    return written
+
+
+def _status_counts(statuses: Sequence[str]) -> str:
+    counts: dict[str, int] = {}
+    for s in statuses:
+        counts[s] = counts.get(s, 0) + 1
+    return ", ".join(f"{n} {s}" for s, n in sorted(counts.items()))
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """CLI entry point: returns 0 (data problems are warnings, not errors)."""
+    args = build_parser().parse_args(argv)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", PlotWarning)
+        written = run(args)
+    out = Path(args.out) if args.out else Path(args.root) / "figures"
+    messages = [str(w.message) for w in caught if issubclass(w.category, PlotWarning)]
+    for w in caught:
+        if not issubclass(w.category, PlotWarning):
+            warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
+    for msg in messages:
+        print(f"plot.py: warning: {msg}", file=sys.stderr)
+    notes_path = out / "notes.txt"
+    previous = notes_path.read_text(encoding="utf-8") if notes_path.exists() else ""
+    notes_path.write_text(
+        "".join(f"warning: {m}\n" for m in messages) + previous, encoding="utf-8"
+    )
+    print(f"wrote {len(written)} files to {out} ({len(messages)} warning(s))")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

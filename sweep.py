@@ -1,0 +1,663 @@
+#!/usr/bin/env python3
+"""Run the paper's experiment grid with ``mujoco_sac.py`` (driver of ``run_all.sh``).
+
+Grids (see ``paper_results.py``):
+
+* default -- Fig. 1 / Table 2 of the paper: Ant-v4, HalfCheetah-v4, Hopper-v4,
+  Walker2d-v4 x beta_ad, beta_omt, normal, tanh_normal x seeds 0-4 (80 runs);
+* ``--ablation`` -- Fig. 2 of the paper: SAC-Beta-OMT on Ant-v4 without
+  ablation and with ``--ablation no_clip``, ``non_concave``, ``softplus`` x
+  seeds 0-4 (20 runs).
+
+Every run writes ``{logdir}/{task}/{variant}/seed_{n}/`` (``progress.csv``,
+``config.json`` and, once it has ended, ``result.json``); its console output
+goes to ``{logdir}/logs/{task}_{variant}_seed{n}.log``. The sweep is
+idempotent: a run with a ``result.json`` is skipped, an unfinished one (a
+``config.json`` but no ``result.json``) is relaunched with ``--resume``.
+
+Exit codes of a training run: 0 finished, 2 bad input, 3 diverged (recorded
+as ``diverged``, not a failure of the sweep), anything else a crash. The sweep
+itself exits 1 if any run failed (after all the others have ended), 2 on bad
+arguments, 130 when interrupted, 0 otherwise.
+
+The trainer command is ``python mujoco_sac.py`` (the interpreter running this
+script); ``--train-cmd`` or the ``SAC_TRAIN_CMD`` environment variable replace
+it (a shell-like string, e.g. a stub trainer for tests).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shlex
+import sys
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, TextIO
+
+import paper_results as paper
+
+REPO_ROOT = Path(__file__).resolve().parent
+TRAIN_CMD_ENV = "SAC_TRAIN_CMD"
+
+#: Exit codes of ``mujoco_sac.py``.
+EXIT_FINISHED = 0
+EXIT_BAD_INPUT = 2
+EXIT_DIVERGED = 3
+
+#: Flags that the sweep sets itself and that may not be passed after ``--``.
+RESERVED_FLAGS = frozenset(
+    {"--task", "--dist", "--seed", "--ablation", "--logdir", "--resume", "--overwrite"}
+)
+
+
+@dataclass(frozen=True)
+class RunSpec:
+    """One training run of the grid: task x dist (+ ablations) x seed."""
+
+    task: str
+    dist: str
+    seed: int
+    ablation: tuple[str, ...] = ()
+
+    @property
+    def variant(self) -> str:
+        """Directory name of the variant: dist and sorted ablations joined by ``-``
+        (the naming of ``mujoco_sac.py``)."""
+        return "-".join((self.dist, *sorted(self.ablation)))
+
+    @property
+    def name(self) -> str:
+        """Short human-readable name, e.g. ``Hopper-v4/beta_ad/seed_0``."""
+        return f"{self.task}/{self.variant}/seed_{self.seed}"
+
+    def run_dir(self, root: Path) -> Path:
+        """Output directory of the run under ``root`` (the ``--logdir``)."""
+        return root / self.task / self.variant / f"seed_{self.seed}"
+
+    def log_path(self, root: Path) -> Path:
+        """Console log file of the run under ``root``."""
+        return root / "logs" / f"{self.task}_{self.variant}_seed{self.seed}.log"
+
+    def train_args(self) -> list[str]:
+        """The run-identifying arguments of the training CLI."""
+        args = ["--task", self.task, "--dist", self.dist, "--seed", str(self.seed)]
+        if self.ablation:
+            args += ["--ablation", *self.ablation]
+        return args
+
+
+def expand_grid(
+    tasks: Sequence[str] | None = None,
+    dists: Sequence[str] | None = None,
+    seeds: Sequence[int] | None = None,
+    ablation: bool = False,
+    ablations: Sequence[str] | None = None,
+) -> list[RunSpec]:
+    """Expand the paper's run grid (Fig. 1 / Table 2, or Fig. 2 with ``ablation``).
+
+    Without ``ablation``: ``tasks`` x ``dists`` x ``seeds`` (defaults: the 4
+    tasks, 4 distributions and 5 seeds of the paper, 80 runs). With
+    ``ablation``: for each task (default Ant-v4) and dist (default beta_omt)
+    the run without ablation plus one run per ablation in ``ablations``
+    (default no_clip, non_concave, softplus), x ``seeds`` (20 runs).
+
+    Runs are ordered seed-major so that an interrupted sweep has complete
+    seeds of every cell first.
+    """
+    seeds = list(paper.SEEDS if seeds is None else seeds)
+    if ablation:
+        tasks = list((paper.ABLATION_TASK,) if tasks is None else tasks)
+        dists = list((paper.ABLATION_DIST,) if dists is None else dists)
+        abls = list(paper.ABLATIONS if ablations is None else ablations)
+        variants: list[tuple[str, tuple[str, ...]]] = []
+        for d in dists:
+            variants.append((d, ()))
+            variants += [(d, (a,)) for a in abls]
+    else:
+        tasks = list(paper.TASKS if tasks is None else tasks)
+        dists = list(paper.DISTS if dists is None else dists)
+        variants = [(d, ()) for d in dists]
+    return [
+        RunSpec(task=t, dist=d, seed=s, ablation=a)
+        for s in seeds
+        for t in tasks
+        for d, a in variants
+    ]
+
+
+def read_json(path: Path) -> dict[str, Any] | None:
+    """Return the JSON object in ``path``, or ``None`` if missing/unreadable."""
+    try:
+        data = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return None
+    return data if isinstance(data, dict) else None
+
+
+def run_state(run_dir: Path) -> str:
+    """Classify a run directory.
+
+    Returns ``"done"`` (``result.json`` present), ``"unfinished"``
+    (``config.json`` but no ``result.json``: crashed or interrupted) or
+    ``"new"``.
+    """
+    if (run_dir / "result.json").exists():
+        return "done"
+    if (run_dir / "config.json").exists():
+        return "unfinished"
+    return "new"
+
+
+@dataclass
+class Job:
+    """A planned run: what to do (``skip``/``run``/``resume``) and the command."""
+
+    spec: RunSpec
+    action: str
+    cmd: list[str]
+    log: Path
+    threads: int
+    result: dict[str, Any] | None = None
+    status: str = "pending"
+    note: str = ""
+    duration_s: float | None = None
+    rc: int | None = None
+
+    @property
+    def failed(self) -> bool:
+        """Whether the run counts as a failure of the sweep."""
+        return self.status == "failed"
+
+
+def train_command(cli_value: str | None = None) -> list[str]:
+    """Base trainer command: ``--train-cmd``, else ``$SAC_TRAIN_CMD``, else
+    ``<this python> mujoco_sac.py``."""
+    value = cli_value or os.environ.get(TRAIN_CMD_ENV)
+    if value:
+        return shlex.split(value)
+    return [sys.executable, str(REPO_ROOT / "mujoco_sac.py")]
+
+
+def _threads_in(extra: Sequence[str]) -> int | None:
+    """The ``--threads K`` value in pass-through arguments, if any."""
+    for i, arg in enumerate(extra):
+        if arg == "--threads" and i + 1 < len(extra):
+            return int(extra[i + 1])
+        if arg.startswith("--threads="):
+            return int(arg.split("=", 1)[1])
+    return None
+
+
+def plan(
+    specs: Sequence[RunSpec],
+    root: Path,
+    base_cmd: Sequence[str],
+    threads: int,
+    extra: Sequence[str] = (),
+) -> list[Job]:
+    """Decide for each run whether to skip, start or resume it, and build its command.
+
+    A run whose ``result.json`` exists is skipped (its status is taken from
+    that file); one with ``config.json`` only gets ``--resume``.
+    """
+    extra_threads = _threads_in(extra)
+    n_threads = extra_threads if extra_threads is not None else threads
+    jobs = []
+    for spec in specs:
+        run_dir = spec.run_dir(root)
+        state = run_state(run_dir)
+        cmd = [*base_cmd, *spec.train_args(), "--logdir", str(root)]
+        if extra_threads is None:
+            cmd += ["--threads", str(threads)]
+        job = Job(spec, "run", cmd, spec.log_path(root), n_threads)
+        if state == "done":
+            job.action = "skip"
+            job.result = read_json(run_dir / "result.json")
+            if job.result is None:
+                job.status = "unknown"
+                job.note = "result.json unreadable; delete it to rerun"
+            else:
+                job.status = str(job.result.get("status", "unknown"))
+        elif state == "unfinished":
+            job.action = "resume"
+            cmd.append("--resume")
+        cmd += list(extra)
+        jobs.append(job)
+    return jobs
+
+
+def classify(job: Job, rc: int, duration_s: float, root: Path) -> None:
+    """Record the outcome of a finished process on ``job`` (status, result, note)."""
+    job.rc = rc
+    job.duration_s = duration_s
+    job.result = read_json(job.spec.run_dir(root) / "result.json")
+    if rc == EXIT_FINISHED:
+        if job.result is None:
+            job.status, job.note = "failed", "exit 0 but no result.json"
+        else:
+            job.status = str(job.result.get("status", "finished"))
+    elif rc == EXIT_DIVERGED:
+        job.status, job.note = "diverged", "exit 3 (NaN)"
+    elif rc == EXIT_BAD_INPUT:
+        job.status, job.note = "failed", "bad input (exit 2)"
+    elif rc < 0:
+        job.status, job.note = "failed", f"killed by signal {-rc}"
+    else:
+        job.status, job.note = "failed", f"crashed (exit {rc})"
+
+
+def _fmt_duration(seconds: float | None) -> str:
+    if seconds is None:
+        return "-"
+    s = round(seconds)
+    h, rem = divmod(s, 3600)
+    m, s = divmod(rem, 60)
+    return f"{h}h{m:02d}m{s:02d}s" if h else f"{m}m{s:02d}s"
+
+
+def _fmt_return(job: Job) -> str:
+    value = (job.result or {}).get("final_return_mean")
+    return f"{value:.1f}" if isinstance(value, (int, float)) else "-"
+
+
+def _fmt_step(job: Job) -> str:
+    value = (job.result or {}).get("final_env_step")
+    return str(value) if value is not None else "-"
+
+
+def status_line(job: Job, index: int, total: int) -> str:
+    """One-line live status of a finished run."""
+    width = len(str(total))
+    line = (
+        f"[{index:>{width}}/{total}] {job.spec.task} {job.spec.variant} "
+        f"seed {job.spec.seed}: {job.status}  final {_fmt_return(job)} "
+        f"@ {_fmt_step(job)}  ({_fmt_duration(job.duration_s)})"
+    )
+    if job.status == "failed":
+        line += f"  {job.note}; log: {job.log}"
+    elif job.note:
+        line += f"  {job.note}"
+    return line
+
+
+def summary_table(jobs: Sequence[Job]) -> str:
+    """Plain-text table of all runs of the sweep plus the per-status counts."""
+    header = [
+        "task",
+        "variant",
+        "seed",
+        "action",
+        "status",
+        "final",
+        "env_step",
+        "time",
+    ]
+    rows = [
+        [
+            j.spec.task,
+            j.spec.variant,
+            str(j.spec.seed),
+            j.action,
+            j.status,
+            _fmt_return(j),
+            _fmt_step(j),
+            _fmt_duration(j.duration_s),
+        ]
+        for j in jobs
+    ]
+    widths = [max(len(r[i]) for r in [header, *rows]) for i in range(len(header))]
+    lines = [
+        "  ".join(c.ljust(w) for c, w in zip(r, widths)).rstrip()
+        for r in [header, *rows]
+    ]
+    lines.insert(1, "  ".join("-" * w for w in widths))
+    counts: dict[str, int] = {}
+    for j in jobs:
+        counts[j.status] = counts.get(j.status, 0) + 1
+    skipped = sum(j.action == "skip" for j in jobs)
+    parts = ", ".join(f"{n} {s}" for s, n in sorted(counts.items()))
+    lines.append(f"{len(jobs)} runs: {parts} ({skipped} skipped as already ended)")
+    return "\n".join(lines)
+
+
+def _open_log(job: Job) -> TextIO:
+    job.log.parent.mkdir(parents=True, exist_ok=True)
+    fh = open(job.log, "a", buffering=1)  # noqa: SIM115 - closed by the caller
+    stamp = time.strftime("%Y-%m-%d %H:%M:%S")
+    fh.write(f"# sweep.py {stamp} {job.action}: {shlex.join(job.cmd)}\n")
+    return fh
+
+
+def run_local(
+    jobs: Sequence[Job],
+    n_parallel: int,
+    root: Path,
+    on_done: Callable[[Job], None],
+    poll_s: float = 0.1,
+) -> None:
+    """Run ``jobs`` as subprocesses, at most ``n_parallel`` at a time.
+
+    Each process writes to its own log file; ``on_done`` is called as each
+    one ends. On KeyboardInterrupt the running processes are terminated.
+    """
+    import subprocess
+
+    pending = list(jobs)
+    running: list[tuple[Job, subprocess.Popen[bytes], TextIO, float]] = []
+    try:
+        while pending or running:
+            while pending and len(running) < n_parallel:
+                job = pending.pop(0)
+                fh = _open_log(job)
+                proc = subprocess.Popen(
+                    job.cmd,
+                    stdout=fh,
+                    stderr=subprocess.STDOUT,
+                    stdin=subprocess.DEVNULL,
+                )
+                running.append((job, proc, fh, time.monotonic()))
+            still = []
+            for job, proc, fh, t0 in running:
+                rc = proc.poll()
+                if rc is None:
+                    still.append((job, proc, fh, t0))
+                    continue
+                fh.close()
+                classify(job, rc, time.monotonic() - t0, root)
+                on_done(job)
+            running = still
+            if running:
+                time.sleep(poll_s)
+    except KeyboardInterrupt:
+        for job, proc, fh, _ in running:
+            proc.terminate()
+        for job, proc, fh, t0 in running:
+            try:
+                proc.wait(timeout=30)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait()
+            fh.close()
+            classify(job, proc.returncode, time.monotonic() - t0, root)
+            job.note = "interrupted"
+        raise
+
+
+def _make_ray_runner() -> Callable[..., tuple[int, float]]:
+    """The function a Ray task runs; built in a closure so that Ray pickles it
+    by value (workers need not import this module)."""
+
+    def run_subprocess(
+        cmd: list[str], log: str, cwd: str, header: str
+    ) -> tuple[int, float]:
+        import os as _os
+        import subprocess as _sp
+        import time as _time
+
+        _os.makedirs(_os.path.dirname(log), exist_ok=True)
+        t0 = _time.monotonic()
+        with open(log, "a", buffering=1) as fh:
+            fh.write(header)
+            proc = _sp.run(
+                cmd,
+                check=False,
+                stdout=fh,
+                stderr=_sp.STDOUT,
+                stdin=_sp.DEVNULL,
+                cwd=cwd,
+            )
+        return proc.returncode, _time.monotonic() - t0
+
+    return run_subprocess
+
+
+def run_ray(
+    jobs: Sequence[Job],
+    root: Path,
+    on_done: Callable[[Job], None],
+    address: str | None = None,
+    gpus_per_run: float = 0.0,
+) -> None:
+    """Submit each job as a Ray task running the same command as a subprocess.
+
+    ``address`` ``None`` starts a local Ray instance with ``os.cpu_count()``
+    CPUs (at least the largest ``--threads``); otherwise it connects to a
+    running cluster (e.g. ``auto`` or ``ray://host:10001``). Each task asks
+    for ``num_cpus`` = the run's threads and ``num_gpus`` = ``gpus_per_run``.
+    A shared filesystem is assumed: ``root`` is an absolute path and the
+    command is the same on every node.
+    """
+    import ray
+
+    max_threads = max((j.threads for j in jobs), default=1)
+    init_kwargs: dict[str, Any] = {
+        "include_dashboard": False,
+        "log_to_driver": False,
+        "ignore_reinit_error": True,
+    }
+    if address is None:
+        init_kwargs["num_cpus"] = max(os.cpu_count() or 1, max_threads)
+        init_kwargs["object_store_memory"] = 100 * 1024**2
+    else:
+        init_kwargs["address"] = address
+    ray.init(**init_kwargs)
+    try:
+        remote = ray.remote(_make_ray_runner())
+        cwd = os.getcwd()
+        refs = {}
+        for job in jobs:
+            opts: dict[str, Any] = {"num_cpus": job.threads, "max_retries": 0}
+            if gpus_per_run:
+                opts["num_gpus"] = gpus_per_run
+            stamp = time.strftime("%Y-%m-%d %H:%M:%S")
+            header = f"# sweep.py {stamp} {job.action} (ray): {shlex.join(job.cmd)}\n"
+            ref = remote.options(**opts).remote(job.cmd, str(job.log), cwd, header)
+            refs[ref] = (job, time.monotonic())
+        while refs:
+            done, _ = ray.wait(list(refs), num_returns=1)
+            job, t0 = refs.pop(done[0])
+            try:
+                rc, duration = ray.get(done[0])
+            except Exception as exc:  # noqa: BLE001 - a lost worker is a failed run
+                classify(job, 1, time.monotonic() - t0, root)
+                job.note = f"ray task error: {type(exc).__name__}: {exc}"[:300]
+            else:
+                classify(job, rc, duration, root)
+            on_done(job)
+    finally:
+        ray.shutdown()
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """Argument parser of the sweep (arguments after ``--`` are passed to each run)."""
+    cores = os.cpu_count() or 1
+    p = argparse.ArgumentParser(
+        prog="run_all.sh",
+        description="Run the paper's grid (Fig. 1/Table 2) or the Ant-v4 ablation "
+        "(Fig. 2) with mujoco_sac.py. Arguments after '--' go to every run.",
+    )
+    p.add_argument(
+        "--ablation", action="store_true", help="run the Fig. 2 ablation grid"
+    )
+    p.add_argument(
+        "--tasks", nargs="+", metavar="TASK", help="tasks (default: the paper's)"
+    )
+    p.add_argument(
+        "--dists", nargs="+", choices=paper.DISTS, metavar="DIST", help="dists"
+    )
+    p.add_argument(
+        "--ablations",
+        nargs="+",
+        choices=paper.ABLATIONS,
+        metavar="ABL",
+        help="with --ablation: which ablations besides the baseline (default: all)",
+    )
+    p.add_argument(
+        "--seeds", nargs="+", type=int, metavar="N", help="seeds (default 0-4)"
+    )
+    p.add_argument(
+        "--logdir", default="experiments", help="output root (default: experiments)"
+    )
+    p.add_argument(
+        "--jobs",
+        type=int,
+        default=cores,
+        help=f"concurrent local runs (default: os.cpu_count() = {cores})",
+    )
+    p.add_argument(
+        "--threads",
+        type=int,
+        default=None,
+        help="--threads of each run (default: max(1, cpu_count // jobs))",
+    )
+    p.add_argument("--dry-run", action="store_true", help="print the commands and exit")
+    p.add_argument(
+        "--train-cmd", default=None, help=f"trainer command (or ${TRAIN_CMD_ENV})"
+    )
+    p.add_argument("--ray", action="store_true", help="run each run as a Ray task")
+    p.add_argument(
+        "--ray-address", default=None, help="address of a running Ray cluster"
+    )
+    p.add_argument(
+        "--gpus-per-run", type=float, default=0.0, help="num_gpus of each Ray task"
+    )
+    return p
+
+
+def split_passthrough(argv: Sequence[str]) -> tuple[list[str], list[str]]:
+    """Split ``argv`` at the first ``--`` into (sweep arguments, training arguments)."""
+    argv = list(argv)
+    if "--" in argv:
+        i = argv.index("--")
+        return argv[:i], argv[i + 1 :]
+    return argv, []
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """CLI entry point; returns the process exit code."""
+    own, extra = split_passthrough(sys.argv[1:] if argv is None else argv)
+    parser = build_parser()
+    args = parser.parse_args(own)
+    bad = sorted({a.split("=", 1)[0] for a in extra} & RESERVED_FLAGS)
+    if bad:
+        parser.error(f"set by the sweep, not allowed after '--': {' '.join(bad)}")
+    if args.jobs < 1:
+        parser.error("--jobs must be >= 1")
+    if args.ablations and not args.ablation:
+        parser.error("--ablations needs --ablation")
+    if args.ray_address and not args.ray:
+        args.ray = True
+    try:
+        _threads_in(extra)
+    except ValueError:
+        parser.error("--threads after '--' needs an integer")
+    cores = os.cpu_count() or 1
+    threads = args.threads if args.threads is not None else max(1, cores // args.jobs)
+    if threads < 1:
+        parser.error("--threads must be >= 1")
+
+    root = Path(args.logdir).resolve()
+    specs = expand_grid(
+        args.tasks, args.dists, args.seeds, args.ablation, args.ablations
+    )
+    jobs = plan(specs, root, train_command(args.train_cmd), threads, extra)
+    todo = [j for j in jobs if j.action != "skip"]
+    n_skip = len(jobs) - len(todo)
+    n_resume = sum(j.action == "resume" for j in jobs)
+    mode = (
+        f"ray ({args.ray_address or 'local'})"
+        if args.ray
+        else f"local, {min(args.jobs, max(1, len(todo)))} at a time"
+    )
+    print(
+        f"sweep: {len(jobs)} runs in {root}: {n_skip} already ended (skipped), "
+        f"{n_resume} to resume, {len(todo) - n_resume} new; {mode}; "
+        f"--threads {todo[0].threads if todo else threads} per run",
+        flush=True,
+    )
+
+    if args.dry_run:
+        for job in jobs:
+            if job.action == "skip":
+                print(f"# skip {job.spec.name}: {job.status} {job.note}".rstrip())
+            else:
+                print(shlex.join(job.cmd))
+        return 0
+
+    if args.ray:
+        try:
+            import ray  # noqa: F401
+        except ImportError:
+            print(
+                "sweep: --ray needs the 'ray' package (pip install ray)",
+                file=sys.stderr,
+            )
+            return 2
+
+    counter = [0]
+
+    def on_done(job: Job) -> None:
+        counter[0] += 1
+        print(status_line(job, counter[0], len(todo)), flush=True)
+
+    interrupted = False
+    try:
+        if args.ray:
+            run_ray(todo, root, on_done, args.ray_address, args.gpus_per_run)
+        else:
+            run_local(todo, args.jobs, root, on_done)
+    except KeyboardInterrupt:
+        interrupted = True
+        print("sweep: interrupted", file=sys.stderr)
+
+    print()
+    print(summary_table(jobs))
+    _write_summary(jobs, root)
+    if interrupted:
+        return 130
+    failed = [j for j in jobs if j.failed]
+    if failed:
+        print(f"sweep: {len(failed)} run(s) failed:", file=sys.stderr)
+        for j in failed:
+            print(f"  {j.spec.name}: {j.note} (log: {j.log})", file=sys.stderr)
+        return 1
+    return 0
+
+
+def _write_summary(jobs: Sequence[Job], root: Path) -> None:
+    """Write ``{root}/logs/sweep_summary.json`` (one record per run of this sweep)."""
+    records = [
+        {
+            "task": j.spec.task,
+            "variant": j.spec.variant,
+            "seed": j.spec.seed,
+            "action": j.action,
+            "status": j.status,
+            "returncode": j.rc,
+            "duration_s": j.duration_s,
+            "note": j.note,
+            "log": str(j.log),
+            "command": j.cmd,
+            "final_return_mean": (j.result or {}).get("final_return_mean"),
+            "final_env_step": (j.result or {}).get("final_env_step"),
+        }
+        for j in jobs
+    ]
+    path = root / "logs" / "sweep_summary.json"
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(json.dumps(records, indent=2) + "\n")
+    except OSError as exc:
+        print(f"sweep: could not write {path}: {exc}", file=sys.stderr)
+
+
+if __name__ == "__main__":
+    try:
+        sys.exit(main())
+    except BrokenPipeError:  # e.g. `--dry-run | head`
+        sys.stdout = None  # type: ignore[assignment]
+        sys.exit(0)

@@ -1,0 +1,428 @@
+"""Tests of plot.py: Fig. 1/Fig. 2 files, Table 2 numbers, rliable aggregates, robustness.
+
+All data are synthetic ``progress.csv`` files with known means and stds, written
+to ``tmp_path`` in the output layout of ``mujoco_sac.py``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import json
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+if str(REPO) not in sys.path:
+    sys.path.insert(0, str(REPO))
+
+paper = importlib.import_module("paper_results")
+plot = importlib.import_module("plot")
+
+HEADER = ",".join(plot.PROGRESS_COLUMNS)
+STEPS = list(range(10_000, 55_000, 5_000))  # 9 evaluations: 10k (after warm-up) .. 50k
+OFFSETS = [-200.0, -100.0, 0.0, 100.0, 200.0]  # seeds 0..4: mean 0, sample std 158.11
+SAMPLE_STD = math.sqrt(sum(o * o for o in OFFSETS) / (len(OFFSETS) - 1))
+POP_STD = math.sqrt(sum(o * o for o in OFFSETS) / len(OFFSETS))
+
+#: final mean of each variant on each task; bold (best) is known per row
+FINAL = {
+    "Ant-v4": {"beta_ad": 5000, "beta_omt": 5500, "normal": -3000, "tanh_normal": 5309},
+    "HalfCheetah-v4": {
+        "beta_ad": 8000,
+        "beta_omt": 9000,
+        "normal": -600,
+        "tanh_normal": 12198,
+    },
+    "Hopper-v4": {"beta_ad": 3500, "beta_omt": 2900, "normal": 4, "tanh_normal": 3316},
+    "Walker2d-v4": {
+        "beta_ad": 4500,
+        "beta_omt": 4400,
+        "normal": -7,
+        "tanh_normal": 4198,
+    },
+}
+BEST = {"Ant-v4": "beta_omt", "HalfCheetah-v4": "tanh_normal", "Hopper-v4": "beta_ad"}
+BEST["Walker2d-v4"] = "beta_ad"
+ABLATION_FINAL = {
+    "beta_omt": 5500,
+    "beta_omt-no_clip": 1000,
+    "beta_omt-non_concave": 4000,
+    "beta_omt-softplus": 4500,
+}
+
+
+def write_run(
+    root: Path,
+    task: str,
+    variant: str,
+    seed: int,
+    steps: list[int],
+    returns: list[float],
+    status: str | None = "finished",
+) -> Path:
+    """Write a run directory like mujoco_sac.py does (losses empty on the first row)."""
+    run_dir = root / task / variant / f"seed_{seed}"
+    run_dir.mkdir(parents=True, exist_ok=True)
+    lines = [HEADER]
+    for i, (s, r) in enumerate(zip(steps, returns)):
+        loss = "" if i == 0 else "0.5"
+        lines.append(
+            f"{s},{max(0, s - 10000)},{i},{i * 1.5},{r},12.0,1000.0,{loss},"
+            f"{loss},{loss},0.2,"
+        )
+    (run_dir / "progress.csv").write_text("\n".join(lines) + "\n")
+    dist, _, abl = variant.partition("-")
+    config = {
+        "task": task,
+        "dist": dist,
+        "ablation": [abl] if abl else [],
+        "seed": seed,
+    }
+    (run_dir / "config.json").write_text(json.dumps(config))
+    if status is not None:
+        result = {
+            "status": status,
+            "task": task,
+            "variant": variant,
+            "seed": seed,
+            "final_return_mean": returns[-1],
+            "final_env_step": steps[-1],
+        }
+        (run_dir / "result.json").write_text(json.dumps(result))
+    return run_dir
+
+
+def curve_for(final: float, seed: int, n: int = len(STEPS)) -> list[float]:
+    """Linear ramp from 0 to ``final + OFFSETS[seed]`` over the first ``n`` steps."""
+    end = final + OFFSETS[seed]
+    return [end * (i + 1) / len(STEPS) for i in range(n)]
+
+
+@pytest.fixture
+def full_root(tmp_path: Path) -> Path:
+    """Complete synthetic grid: 4 tasks x 4 dists x 5 seeds + the Ant-v4 ablation."""
+    root = tmp_path / "experiments"
+    for task, row in FINAL.items():
+        for dist, final in row.items():
+            for seed in range(5):
+                write_run(root, task, dist, seed, STEPS, curve_for(final, seed))
+    for variant, final in ABLATION_FINAL.items():
+        if variant == "beta_omt":
+            continue
+        for seed in range(5):
+            write_run(root, "Ant-v4", variant, seed, STEPS, curve_for(final, seed))
+    return root
+
+
+def args_for(root: Path, **kw: object) -> argparse.Namespace:
+    argv = ["--root", str(root), "--bootstrap-reps", "200"]
+    for k, v in kw.items():
+        argv += [f"--{k.replace('_', '-')}", str(v)]
+    return plot.build_parser().parse_args(argv)
+
+
+# ------------------------------------------------------------------- smoothing
+
+
+def test_smooth_centred_radius_one_shrinks_at_ends() -> None:
+    y = np.array([0.0, 3.0, 6.0, 9.0, 30.0])
+    expected = [1.5, 3.0, 6.0, 15.0, 19.5]
+    np.testing.assert_allclose(plot.smooth(y, 1), expected)
+    np.testing.assert_allclose(plot.smooth(y, 0), y)
+    np.testing.assert_allclose(plot.smooth([4.0], 1), [4.0])
+    np.testing.assert_allclose(plot.smooth([2.0, 4.0], 1), [3.0, 3.0])
+    np.testing.assert_allclose(plot.smooth(y, 2), [3.0, 4.5, 9.6, 12.0, 15.0])
+    assert plot.smooth([], 1).size == 0
+
+
+# ---------------------------------------------------------------- aggregation
+
+
+def test_aggregate_curve_aligns_seeds_and_uses_available_ones(tmp_path: Path) -> None:
+    root = tmp_path / "r"
+    write_run(root, "Ant-v4", "beta_omt-no_clip", 0, STEPS, [10.0] * 9)
+    write_run(root, "Ant-v4", "beta_omt-no_clip", 1, STEPS, [20.0] * 9)
+    write_run(root, "Ant-v4", "beta_omt-no_clip", 2, STEPS[:4], [60.0] * 4, "diverged")
+    runs = plot.group_runs(plot.discover_runs(root))["Ant-v4"]["beta_omt-no_clip"]
+    c = plot.aggregate_curve(runs)
+    np.testing.assert_array_equal(c.steps, STEPS)
+    np.testing.assert_array_equal(c.n, [3] * 4 + [2] * 5)
+    np.testing.assert_allclose(c.mean[:4], 30.0)
+    np.testing.assert_allclose(c.mean[4:], 15.0)
+    np.testing.assert_allclose(c.std[0], np.std([10, 20, 60], ddof=1))
+    np.testing.assert_allclose(c.std[-1], np.std([10, 20], ddof=1))
+    assert c.seed_ends == {2: STEPS[3]}
+    assert c.drop_step() == STEPS[4]
+    label = plot.curve_label("beta_omt-no_clip", c)
+    assert "n=3" in label and "fewer from 30k" in label and "min 2" in label
+
+
+def test_std_ddof_and_single_seed() -> None:
+    assert plot.std([1.0, 3.0], 1) == pytest.approx(math.sqrt(2.0))
+    assert plot.std([1.0, 3.0], 0) == pytest.approx(1.0)
+    assert math.isnan(plot.std([1.0], 1))
+    assert plot.std([1.0], 0) == 0.0
+
+
+# --------------------------------------------------------------------- Table 2
+
+
+def test_table2_numbers_bold_and_seed_counts(full_root: Path) -> None:
+    grouped = plot.group_runs(plot.discover_runs(full_root))
+    table = plot.final_table(grouped, paper.DISTS)
+    for task, row in FINAL.items():
+        for dist, final in row.items():
+            cell = table[task][dist]
+            assert cell.n == 5
+            assert cell.min_step == STEPS[-1]
+            assert cell.mean == pytest.approx(final)
+            assert cell.two_std == pytest.approx(2 * SAMPLE_STD)
+        assert plot.best_variants(table[task]) == {BEST[task]}
+
+    md = plot.table2_markdown(table)
+    two_std = f"{2 * SAMPLE_STD:.0f}"  # 316
+    assert two_std == "316"
+    lines = {
+        ln.split("|")[1].strip(): ln for ln in md.splitlines() if ln.startswith("| ")
+    }
+    for task, row in FINAL.items():
+        cells = [c.strip() for c in lines[task].strip().strip("|").split("|")]
+        assert cells[0] == task
+        for j, dist in enumerate(paper.DISTS):
+            ours, theirs = cells[1 + 2 * j], cells[2 + 2 * j]
+            value = f"{row[dist]} ± {two_std}"
+            if dist == BEST[task]:
+                assert ours == f"**{value}** (n=5, 50k)"
+            else:
+                assert ours == f"{value} (n=5, 50k)"
+            p = paper.TABLE2[task][dist]
+            pv = f"{p.mean:.0f} ± {p.two_std:.0f}"
+            assert theirs == (f"**{pv}**" if paper.TABLE2_BOLD[task] == dist else pv)
+    assert "sample std (ddof=1)" in md
+    assert "5456 ± 260" in md and "12198 ± 1054" in md and "-3000 ± 3" in md
+
+    tex = plot.table2_latex(table)
+    assert r"$\mathbf{5500} \pm \mathbf{316}$" in tex  # Ant-v4, beta_omt ours
+    assert r"$\mathbf{5456} \pm \mathbf{260}$" in tex  # Ant-v4, beta_omt paper
+    assert r"$5000 \pm 316$ {\scriptsize (5, 50k)}" in tex
+
+    table0 = plot.final_table(grouped, paper.DISTS, ddof=0)
+    assert table0["Ant-v4"]["beta_ad"].two_std == pytest.approx(2 * POP_STD)
+
+
+def test_table2_counts_partial_cells(tmp_path: Path) -> None:
+    root = tmp_path / "r"
+    write_run(root, "Hopper-v4", "beta_ad", 0, STEPS, [1.0] * 8 + [100.0])
+    write_run(root, "Hopper-v4", "beta_ad", 1, STEPS[:5], [300.0] * 5, status=None)
+    with pytest.warns(plot.PlotWarning, match="unfinished"):
+        grouped = plot.group_runs(plot.discover_runs(root))
+    cell = plot.final_table(grouped, paper.DISTS)["Hopper-v4"]["beta_ad"]
+    assert (cell.n, cell.min_step, cell.mean) == (2, STEPS[4], 200.0)
+    assert cell.statuses == ["finished", "unfinished"]
+    md = plot.table2_markdown({"Hopper-v4": {"beta_ad": cell}})
+    assert f"**200 ± {2 * np.std([100, 300], ddof=1):.0f}** (n=2, 30k)" in md
+    one = plot.final_cell(grouped["Hopper-v4"]["beta_ad"][:1])
+    assert "100 ± -" in plot.table2_markdown({"Hopper-v4": {"beta_ad": one}})
+
+
+# ---------------------------------------------------------------- aggregates
+
+
+def test_aggregate_statistics_normalised_and_reproducible(full_root: Path) -> None:
+    table = plot.final_table(
+        plot.group_runs(plot.discover_runs(full_root)), paper.DISTS
+    )
+    agg = plot.aggregate_statistics(table, reps=200, seed=3)
+    tn = agg["variants"]["tanh_normal"]
+    # tanh_normal finals average to the paper's normaliser on every task
+    assert tn["mean"]["point"] == pytest.approx(
+        np.mean([(f + o) / f for f in (5309, 12198, 3316, 4198) for o in OFFSETS])
+    )
+    assert tn["tasks"] == list(paper.TASKS) and tn["runs_per_task"] == 5
+    for v in paper.DISTS:
+        e = agg["variants"][v]
+        for m in ("iqm", "mean"):
+            lo, hi = e[m]["ci"]
+            assert lo <= e[m]["point"] <= hi
+    poi = agg["probability_of_improvement"]
+    assert set(poi) == {"P(beta_ad > tanh_normal)", "P(beta_omt > tanh_normal)"}
+    assert 0.0 <= poi["P(beta_ad > tanh_normal)"]["point"] <= 1.0
+    state = np.random.get_state()[1].copy()
+    again = plot.aggregate_statistics(table, reps=200, seed=3)
+    assert again == agg
+    np.testing.assert_array_equal(
+        np.random.get_state()[1], state
+    )  # global RNG restored
+    md = plot.aggregate_markdown(agg)
+    assert "IQM" in md and "SAC-TanhNormal final return" in md
+
+
+def test_aggregate_warns_and_skips_with_too_few_seeds(tmp_path: Path) -> None:
+    root = tmp_path / "r"
+    write_run(root, "Ant-v4", "beta_ad", 0, STEPS, [1.0] * 9)
+    write_run(root, "Ant-v4", "tanh_normal", 0, STEPS, [1.0] * 9)
+    write_run(root, "Ant-v4", "tanh_normal", 1, STEPS, [2.0] * 9)
+    table = plot.final_table(plot.group_runs(plot.discover_runs(root)), paper.DISTS)
+    with pytest.warns(plot.PlotWarning) as rec:
+        agg = plot.aggregate_statistics(table, reps=50)
+    text = " ".join(str(w.message) for w in rec)
+    assert "beta_ad has no paper task" in text and "only 1 task" in text
+    assert set(agg["variants"]) == {"tanh_normal"}
+    assert agg["probability_of_improvement"] == {}
+
+
+# -------------------------------------------------------------- end to end
+
+
+FIGURES = [f"fig1_{t}" for t in paper.TASKS] + ["fig1_mujoco", "fig2_ablation_Ant-v4"]
+
+
+def test_cli_writes_every_file(full_root: Path, tmp_path: Path) -> None:
+    out = tmp_path / "figs"
+    proc = subprocess.run(
+        [
+            sys.executable,
+            str(REPO / "plot.py"),
+            "--root",
+            str(full_root),
+            "--out",
+            str(out),
+            "--bootstrap-reps",
+            "100",
+        ],
+        check=False,
+        capture_output=True,
+        text=True,
+        timeout=120,
+        cwd=tmp_path,
+    )
+    assert proc.returncode == 0, proc.stderr
+    assert "warning" not in proc.stderr.lower(), proc.stderr
+    for stem in FIGURES:
+        for ext in ("png", "pdf"):
+            path = out / f"{stem}.{ext}"
+            assert path.is_file() and path.stat().st_size > 1000, path
+    assert (out / "fig1_mujoco.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert (out / "fig1_mujoco.pdf").read_bytes()[:5] == b"%PDF-"
+    for name in (
+        "table2.md",
+        "table2.tex",
+        "table2.json",
+        "table_ablation.md",
+        "table_ablation.tex",
+        "aggregate.md",
+        "aggregate.json",
+        "notes.txt",
+    ):
+        assert (out / name).is_file(), name
+    t2 = json.loads((out / "table2.json").read_text())
+    cell = t2["tasks"]["Walker2d-v4"]["beta_ad"]
+    assert cell["ours"]["n_seeds"] == 5 and cell["bold"] is True
+    assert cell["ours"]["two_std"] == pytest.approx(2 * SAMPLE_STD)
+    assert cell["paper"] == {"mean": 4523.0, "two_std": 409.0}
+    abl = (out / "table_ablation.md").read_text()
+    assert "**5500 ± 316** (n=5, 50k)" in abl and "1000 ± 316 (n=5, 50k)" in abl
+    agg = json.loads((out / "aggregate.json").read_text())
+    assert agg["bootstrap"]["reps"] == 100
+    assert "Table 2" in proc.stdout
+
+
+def test_partial_missing_malformed_runs_warn_but_do_not_crash(tmp_path: Path) -> None:
+    root = tmp_path / "experiments"
+    for seed in range(3):
+        write_run(root, "Hopper-v4", "beta_ad", seed, STEPS, curve_for(3000, seed))
+        write_run(root, "Ant-v4", "beta_omt", seed, STEPS, curve_for(5000, seed))
+    # ablation: seed 0 died at 30k (diverged), seed 1 is still running (no result.json)
+    write_run(root, "Ant-v4", "beta_omt-no_clip", 0, STEPS[:5], [1.0] * 5, "diverged")
+    write_run(root, "Ant-v4", "beta_omt-no_clip", 1, STEPS[:7], [2.0] * 7, status=None)
+    write_run(root, "Ant-v4", "beta_omt-no_clip", 2, STEPS, [3.0] * 9)
+    # malformed: wrong header, a bad middle row, binary garbage, header only
+    bad = write_run(root, "Hopper-v4", "beta_omt", 0, STEPS, [1.0] * 9)
+    (bad / "progress.csv").write_text("step,return\n1,2\n")
+    bad = write_run(root, "Hopper-v4", "beta_omt", 1, STEPS, [1.0] * 9)
+    text = (bad / "progress.csv").read_text().splitlines()
+    text[3] = "15000,xx,1"
+    (bad / "progress.csv").write_text("\n".join(text) + "\n")
+    bad = write_run(root, "Hopper-v4", "beta_omt", 2, STEPS, [1.0] * 9)
+    (bad / "progress.csv").write_bytes(b"\xff\xfe\x00garbage")
+    bad = write_run(root, "Hopper-v4", "normal", 0, STEPS, [1.0] * 9)
+    (bad / "progress.csv").write_text(HEADER + "\n")
+    # truncated last line: kept, the broken row dropped
+    trunc = write_run(root, "Hopper-v4", "tanh_normal", 0, STEPS, [7.0] * 9)
+    with open(trunc / "progress.csv", "a") as fh:
+        fh.write("55000,45000,9,1")
+    # a seed directory without progress.csv, and a broken result.json
+    (root / "Hopper-v4" / "tanh_normal" / "seed_1").mkdir(parents=True)
+    broken = write_run(root, "Hopper-v4", "tanh_normal", 2, STEPS, [9.0] * 9)
+    (broken / "result.json").write_text("{not json")
+
+    args = args_for(root, out=tmp_path / "out")
+    with pytest.warns(plot.PlotWarning) as rec:
+        written = plot.run(args)
+    messages = "\n".join(str(w.message) for w in rec)
+    for expected in (
+        "Hopper-v4/beta_omt/seed_0: malformed progress.csv (header lacks env_step",
+        "Hopper-v4/beta_omt/seed_1: malformed progress.csv (data row 3",
+        "Hopper-v4/beta_omt/seed_2: malformed progress.csv",
+        "Hopper-v4/normal/seed_0: progress.csv has no evaluations yet",
+        "Hopper-v4/tanh_normal/seed_0: dropped a truncated last row",
+        "Hopper-v4/tanh_normal/seed_1: no progress.csv",
+        "Hopper-v4/tanh_normal/seed_2: unreadable result.json",
+        "Ant-v4/beta_omt-no_clip/seed_1: unfinished (no result.json): used up to env_step 40000",
+        "Fig. 1: no runs for HalfCheetah-v4, Walker2d-v4",
+    ):
+        assert expected in messages, (expected, messages)
+    out = tmp_path / "out"
+    for stem in [
+        "fig1_Ant-v4",
+        "fig1_Hopper-v4",
+        "fig1_mujoco",
+        "fig2_ablation_Ant-v4",
+    ]:
+        for ext in ("png", "pdf"):
+            assert out / f"{stem}.{ext}" in written
+            assert (out / f"{stem}.{ext}").stat().st_size > 1000
+    assert not (out / "fig1_Walker2d-v4.png").exists()
+    t2 = json.loads((out / "table2.json").read_text())["tasks"]
+    assert t2["Hopper-v4"]["beta_omt"]["ours"] is None  # all three seeds malformed
+    tn = t2["Hopper-v4"]["tanh_normal"]["ours"]
+    assert tn["n_seeds"] == 2 and tn["final_env_steps"] == [50000, 50000]
+    assert tn["statuses"] == ["finished", "unfinished"]
+    abl = (out / "table_ablation.md").read_text()
+    assert "2 ± 2 (n=3, 30k)" in abl  # mean(1, 2, 3) = 2, 2 * std = 2
+    assert "1 diverged, 1 finished, 1 unfinished" in abl
+    notes = (out / "notes.txt").read_text()
+    assert "seed 0 ends at env_step 30000" in notes
+
+    # the same through the CLI: rc 0, warnings on stderr and in notes.txt
+    proc = subprocess.run(
+        [sys.executable, str(REPO / "plot.py"), "--root", str(root), "--no-aggregate"],
+        check=False,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert proc.returncode == 0, proc.stderr
+    assert "plot.py: warning: Hopper-v4/beta_omt/seed_0: malformed" in proc.stderr
+    assert "warning: " in (root / "figures" / "notes.txt").read_text()
+
+
+def test_missing_or_empty_root_does_not_crash(tmp_path: Path) -> None:
+    with pytest.warns(plot.PlotWarning) as rec:
+        plot.run(args_for(tmp_path / "nope", out=tmp_path / "o1"))
+    assert any("does not exist" in str(w.message) for w in rec)
+    (tmp_path / "empty" / "logs").mkdir(parents=True)
+    with pytest.warns(plot.PlotWarning) as rec:
+        plot.run(args_for(tmp_path / "empty"))
+    messages = [str(w.message) for w in rec]
+    assert any(m.startswith("no runs with a usable progress.csv") for m in messages)
+    assert "Fig. 1: no runs of beta_ad/beta_omt/normal/tanh_normal: skipped" in messages
+    md = (tmp_path / "empty" / "figures" / "table2.md").read_text()
+    assert "5068 ± 940" in md and "—" in md  # paper numbers still shown
+    assert plot.main(["--root", str(tmp_path / "nope2"), "--bootstrap-reps", "10"]) == 0

@@ -1,0 +1,400 @@
+"""Tests of run_all.sh / sweep.py with a stub trainer (``SAC_TRAIN_CMD``).
+
+The stub mimics the output contract of ``mujoco_sac.py`` (run directory,
+``config.json``, ``progress.csv``, ``result.json``, exit codes 0/2/3/other)
+in milliseconds; ``STUB_BEHAVIOUR`` (JSON ``{"task/variant/seed": what}``)
+makes chosen runs crash, diverge or reject their input.
+"""
+
+from __future__ import annotations
+
+import importlib
+import json
+import os
+import shlex
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+if str(REPO) not in sys.path:
+    sys.path.insert(0, str(REPO))
+
+paper = importlib.import_module("paper_results")
+sweep = importlib.import_module("sweep")
+
+STUB = r"""
+import argparse, json, os, sys, time
+
+p = argparse.ArgumentParser()
+p.add_argument("--task", required=True)
+p.add_argument("--dist", required=True)
+p.add_argument("--seed", type=int, required=True)
+p.add_argument("--ablation", nargs="*", default=[])
+p.add_argument("--logdir", default="experiments")
+p.add_argument("--threads", type=int, default=0)
+p.add_argument("--resume", action="store_true")
+p.add_argument("--total-steps", type=int, default=20000)
+p.add_argument("--epoch-steps", type=int, default=5000)
+p.add_argument("--start-steps", type=int, default=10000)
+args = p.parse_args()
+variant = "-".join([args.dist, *sorted(args.ablation)])
+run_dir = os.path.join(args.logdir, args.task, variant, f"seed_{args.seed}")
+key = f"{args.task}/{variant}/{args.seed}"
+what = json.loads(os.environ.get("STUB_BEHAVIOUR", "{}")).get(key, "finish")
+print(f"stub trainer {key} resume={args.resume} threads={args.threads}", flush=True)
+if what == "bad_input":
+    print("mujoco_sac.py: error: bad input", file=sys.stderr)
+    sys.exit(2)
+os.makedirs(run_dir, exist_ok=True)
+with open(os.path.join(run_dir, "calls.txt"), "a") as fh:
+    fh.write(json.dumps(sys.argv[1:]) + "\n")
+with open(os.path.join(run_dir, "config.json"), "w") as fh:
+    json.dump({"task": args.task, "dist": args.dist, "ablation": args.ablation,
+               "seed": args.seed, "total_steps": args.total_steps}, fh)
+time.sleep(float(os.environ.get("STUB_SLEEP", "0")))
+steps = list(range(args.start_steps, args.total_steps + 1, args.epoch_steps))
+if what == "diverge":
+    steps = steps[:2]
+with open(os.path.join(run_dir, "progress.csv"), "w") as fh:
+    fh.write("env_step,update_step,epoch,wall_time_s,test_return_mean,test_return_std,"
+             "test_length_mean,actor_loss,critic1_loss,critic2_loss,alpha,alpha_loss\n")
+    for i, s in enumerate(steps):
+        fh.write(f"{s},{s - args.start_steps},{i},0.1,{100.0 * i + args.seed},1,1000,,,,0.2,\n")
+if what == "crash":
+    print("Traceback: boom", file=sys.stderr)
+    sys.exit(1)
+status = "diverged" if what == "diverge" else "finished"
+final = 100.0 * (len(steps) - 1) + args.seed
+with open(os.path.join(run_dir, "result.json"), "w") as fh:
+    json.dump({"status": status, "task": args.task, "variant": variant, "seed": args.seed,
+               "final_return_mean": final, "final_return_std": 1.0,
+               "final_env_step": steps[-1], "best_return_mean": final,
+               "best_env_step": steps[-1], "steps_per_s": 1000.0,
+               "last_step": steps[-1]}, fh)
+sys.exit(3 if what == "diverge" else 0)
+"""
+
+
+@pytest.fixture
+def stub_env(tmp_path: Path) -> dict[str, str]:
+    """Environment for run_all.sh: stub trainer, this interpreter, no behaviours."""
+    stub = tmp_path / "stub_trainer.py"
+    stub.write_text(STUB)
+    env = dict(os.environ)
+    env[sweep.TRAIN_CMD_ENV] = shlex.join([sys.executable, str(stub)])
+    env["PYTHON"] = sys.executable
+    env.pop("STUB_BEHAVIOUR", None)
+    env.pop("STUB_SLEEP", None)
+    return env
+
+
+def run_all(
+    args: list[str], env: dict[str, str], cwd: Path, timeout: float = 60
+) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(
+        ["bash", str(REPO / "run_all.sh"), *args],
+        env=env,
+        cwd=cwd,
+        check=False,
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+    )
+
+
+def commands(stdout: str) -> list[list[str]]:
+    """The trainer commands printed by --dry-run."""
+    return [
+        shlex.split(ln)
+        for ln in stdout.splitlines()
+        if ln and not ln.startswith(("sweep:", "#"))
+    ]
+
+
+def calls(run_dir: Path) -> list[list[str]]:
+    path = run_dir / "calls.txt"
+    return (
+        [json.loads(ln) for ln in path.read_text().splitlines()]
+        if path.exists()
+        else []
+    )
+
+
+# -------------------------------------------------------------------- grids
+
+
+def test_grid_expansion_matches_the_paper() -> None:
+    grid = sweep.expand_grid()
+    assert len(grid) == 80 == len(set(grid))
+    assert {r.task for r in grid} == set(paper.TASKS)
+    assert {r.variant for r in grid} == set(paper.DISTS)
+    assert {r.seed for r in grid} == {0, 1, 2, 3, 4}
+    abl = sweep.expand_grid(ablation=True)
+    assert len(abl) == 20 == len(set(abl))
+    assert {r.task for r in abl} == {"Ant-v4"}
+    assert {r.variant for r in abl} == set(paper.ABLATION_VARIANTS)
+    narrow = sweep.expand_grid(["Hopper-v4"], ["beta_ad", "normal"], [0, 1])
+    assert len(narrow) == 4
+    assert len(sweep.expand_grid(ablation=True, ablations=["no_clip"], seeds=[0])) == 2
+    spec = sweep.RunSpec("Ant-v4", "beta_omt", 3, ("softplus",))
+    root = Path("/x")
+    assert spec.run_dir(root) == root / "Ant-v4" / "beta_omt-softplus" / "seed_3"
+    assert spec.log_path(root) == root / "logs" / "Ant-v4_beta_omt-softplus_seed3.log"
+    assert spec.train_args()[-2:] == ["--ablation", "softplus"]
+    assert sweep.RunSpec("Ant-v4", "beta_omt", 0, ("softplus", "no_clip")).variant == (
+        "beta_omt-no_clip-softplus"
+    )
+
+
+def test_dry_run_prints_commands(tmp_path: Path, stub_env: dict[str, str]) -> None:
+    stub_env.pop(sweep.TRAIN_CMD_ENV)
+    proc = run_all(["--dry-run", "--logdir", "exp"], stub_env, tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    cmds = commands(proc.stdout)
+    assert len(cmds) == 80
+    assert cmds[0][:2] == [sys.executable, str(REPO / "mujoco_sac.py")]
+    assert all(c[c.index("--logdir") + 1] == str(tmp_path / "exp") for c in cmds)
+    cores = os.cpu_count() or 1
+    assert all(c[c.index("--threads") + 1] == str(max(1, cores // cores)) for c in cmds)
+    assert not (tmp_path / "exp").exists()  # a dry run writes nothing
+
+    proc = run_all(["--dry-run", "--ablation"], stub_env, tmp_path)
+    cmds = commands(proc.stdout)
+    assert len(cmds) == 20
+    assert sum("--ablation" in c for c in cmds) == 15
+    assert {c[c.index("--ablation") + 1] for c in cmds if "--ablation" in c} == set(
+        paper.ABLATIONS
+    )
+
+    proc = run_all(
+        [
+            "--dry-run",
+            "--tasks",
+            "Hopper-v4",
+            "--seeds",
+            "0",
+            "1",
+            "--jobs",
+            "1",
+            "--",
+            "--total-steps",
+            "20000",
+        ],
+        stub_env,
+        tmp_path,
+    )
+    cmds = commands(proc.stdout)
+    assert len(cmds) == 8
+    assert all(c[-2:] == ["--total-steps", "20000"] for c in cmds)
+    assert all(c[c.index("--threads") + 1] == str(cores) for c in cmds)
+
+    proc = run_all(
+        ["--dry-run", "--seeds", "0", "--", "--threads", "3"], stub_env, tmp_path
+    )
+    cmds = commands(proc.stdout)
+    assert all(c.count("--threads") == 1 and c[-1] == "3" for c in cmds)
+
+
+def test_reserved_or_bad_arguments_exit_2(
+    tmp_path: Path, stub_env: dict[str, str]
+) -> None:
+    proc = run_all(["--dry-run", "--", "--seed", "3"], stub_env, tmp_path)
+    assert proc.returncode == 2 and "--seed" in proc.stderr
+    proc = run_all(["--dry-run", "--dists", "gamma"], stub_env, tmp_path)
+    assert proc.returncode == 2
+    proc = run_all(["--dry-run", "--jobs", "0"], stub_env, tmp_path)
+    assert proc.returncode == 2
+
+
+# ------------------------------------------------------------- local runs
+
+GRID = ["--tasks", "Hopper-v4", "--dists", "beta_ad", "beta_omt", "--seeds", "0", "1"]
+
+
+def test_runs_logs_skip_and_resume(tmp_path: Path, stub_env: dict[str, str]) -> None:
+    exp = tmp_path / "exp"
+    done = exp / "Hopper-v4" / "beta_ad" / "seed_0"
+    done.mkdir(parents=True)
+    (done / "result.json").write_text(
+        json.dumps(
+            {"status": "finished", "final_return_mean": 1.5, "final_env_step": 5}
+        )
+    )
+    half = exp / "Hopper-v4" / "beta_omt" / "seed_1"
+    half.mkdir(parents=True)
+    (half / "config.json").write_text("{}")
+
+    proc = run_all(
+        [*GRID, "--logdir", str(exp), "--jobs", "2", "--", "--total-steps", "20000"],
+        stub_env,
+        tmp_path,
+    )
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    out = proc.stdout
+    assert "4 runs" in out and "1 already ended (skipped), 1 to resume, 2 new" in out
+    assert calls(done) == []  # finished: skipped
+    assert [c.count("--resume") for c in calls(half)] == [1]
+    for variant, seed in [("beta_ad", 1), ("beta_omt", 0)]:
+        run_dir = exp / "Hopper-v4" / variant / f"seed_{seed}"
+        (c,) = calls(run_dir)
+        assert "--resume" not in c and c[-2:] == ["--total-steps", "20000"]
+        assert (run_dir / "result.json").exists()
+    # one log per launched run, holding that run's console output
+    logs = sorted(p.name for p in (exp / "logs").glob("*.log"))
+    assert logs == [
+        "Hopper-v4_beta_ad_seed1.log",
+        "Hopper-v4_beta_omt_seed0.log",
+        "Hopper-v4_beta_omt_seed1.log",
+    ]
+    text = (exp / "logs" / "Hopper-v4_beta_omt_seed1.log").read_text()
+    assert "stub trainer Hopper-v4/beta_omt/1 resume=True" in text
+    # live status lines (one per launched run) and the summary table
+    status_lines = [ln for ln in out.splitlines() if ln.startswith("[")]
+    assert len(status_lines) == 3
+    assert any(
+        "Hopper-v4 beta_ad seed 1: finished  final 201.0 @ 20000" in s
+        for s in status_lines
+    )
+    assert "task" in out and "variant" in out and "skip" in out
+    assert "4 runs: 4 finished (1 skipped as already ended)" in out
+    summary = json.loads((exp / "logs" / "sweep_summary.json").read_text())
+    assert len(summary) == 4 and {r["status"] for r in summary} == {"finished"}
+
+    # idempotent: a second sweep runs nothing
+    again = run_all([*GRID, "--logdir", str(exp)], stub_env, tmp_path)
+    assert again.returncode == 0
+    assert "4 already ended (skipped), 0 to resume, 0 new" in again.stdout
+    assert [
+        len(calls(exp / "Hopper-v4" / "beta_omt" / f"seed_{s}")) for s in (0, 1)
+    ] == [1, 1]
+
+
+def test_failure_exits_nonzero_after_the_others_and_diverged_is_recorded(
+    tmp_path: Path, stub_env: dict[str, str]
+) -> None:
+    exp = tmp_path / "exp"
+    stub_env["STUB_BEHAVIOUR"] = json.dumps(
+        {
+            "Hopper-v4/beta_ad/0": "crash",  # first run of the grid
+            "Hopper-v4/beta_omt/0": "diverge",
+            "Hopper-v4/beta_ad/1": "bad_input",
+        }
+    )
+    proc = run_all([*GRID, "--logdir", str(exp), "--jobs", "1"], stub_env, tmp_path)
+    assert proc.returncode == 1, proc.stdout + proc.stderr
+    # the remaining run was still run to completion after the failures
+    assert (exp / "Hopper-v4" / "beta_omt" / "seed_1" / "result.json").exists()
+    lines = [ln for ln in proc.stdout.splitlines() if ln.startswith("[")]
+    assert len(lines) == 4
+    assert "beta_ad seed 0: failed" in lines[0] and "crashed (exit 1)" in lines[0]
+    assert "Hopper-v4_beta_ad_seed0.log" in lines[0]
+    assert "beta_omt seed 0: diverged" in proc.stdout
+    assert (
+        "beta_ad seed 1: failed" in proc.stdout and "bad input (exit 2)" in proc.stdout
+    )
+    assert "4 runs: 1 diverged, 2 failed, 1 finished" in proc.stdout
+    assert "2 run(s) failed" in proc.stderr
+    log = (exp / "logs" / "Hopper-v4_beta_ad_seed0.log").read_text()
+    assert "Traceback: boom" in log
+    summary = {
+        (r["variant"], r["seed"]): r
+        for r in json.loads((exp / "logs" / "sweep_summary.json").read_text())
+    }
+    assert summary[("beta_omt", 0)]["status"] == "diverged"
+    assert summary[("beta_omt", 0)]["returncode"] == 3
+    assert summary[("beta_ad", 0)]["status"] == "failed"
+
+    # rerun: the crashed run (config.json, no result.json) resumes, the bad-input
+    # one (nothing written) starts afresh; diverged and finished runs are skipped
+    stub_env["STUB_BEHAVIOUR"] = "{}"
+    proc = run_all([*GRID, "--logdir", str(exp), "--jobs", "2"], stub_env, tmp_path)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert "2 already ended (skipped), 1 to resume, 1 new" in proc.stdout
+    assert calls(exp / "Hopper-v4" / "beta_ad" / "seed_0")[-1][-1] == "--resume"
+    assert "4 runs: 1 diverged, 3 finished" in proc.stdout
+
+
+def test_only_diverged_is_not_a_failure(
+    tmp_path: Path, stub_env: dict[str, str]
+) -> None:
+    stub_env["STUB_BEHAVIOUR"] = json.dumps({"Ant-v4/beta_omt-no_clip/0": "diverge"})
+    proc = run_all(
+        ["--ablation", "--seeds", "0", "--logdir", str(tmp_path / "e")],
+        stub_env,
+        tmp_path,
+    )
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    result = json.loads(
+        (
+            tmp_path / "e" / "Ant-v4" / "beta_omt-no_clip" / "seed_0" / "result.json"
+        ).read_text()
+    )
+    assert result["status"] == "diverged"
+    assert "4 runs: 1 diverged, 3 finished" in proc.stdout
+
+
+def test_main_in_process(
+    tmp_path: Path, stub_env: dict[str, str], capsys: pytest.CaptureFixture[str]
+) -> None:
+    exp = tmp_path / "exp"
+    rc = sweep.main(
+        [
+            "--tasks",
+            "Walker2d-v4",
+            "--dists",
+            "normal",
+            "--seeds",
+            "4",
+            "--logdir",
+            str(exp),
+            "--train-cmd",
+            stub_env[sweep.TRAIN_CMD_ENV],
+        ]
+    )
+    assert rc == 0
+    assert (exp / "Walker2d-v4" / "normal" / "seed_4" / "result.json").exists()
+    assert "1 runs: 1 finished" in capsys.readouterr().out
+
+
+# -------------------------------------------------------------------- ray
+
+
+def test_ray_local_two_runs(tmp_path: Path, stub_env: dict[str, str]) -> None:
+    pytest.importorskip("ray")
+    exp = tmp_path / "exp"
+    stub_env["RAY_AUTH_MODE"] = stub_env.get("RAY_AUTH_MODE", "disabled")
+    stub_env["STUB_BEHAVIOUR"] = json.dumps({"Hopper-v4/beta_omt/0": "diverge"})
+    proc = run_all(
+        [
+            "--ray",
+            "--tasks",
+            "Hopper-v4",
+            "--dists",
+            "beta_ad",
+            "beta_omt",
+            "--seeds",
+            "0",
+            "--threads",
+            "1",
+            "--logdir",
+            str(exp),
+        ],
+        stub_env,
+        tmp_path,
+        timeout=180,
+    )
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert "ray (local)" in proc.stdout
+    ad = exp / "Hopper-v4" / "beta_ad" / "seed_0"
+    assert json.loads((ad / "result.json").read_text())["status"] == "finished"
+    assert calls(ad)[0][calls(ad)[0].index("--threads") + 1] == "1"
+    omt = json.loads(
+        (exp / "Hopper-v4" / "beta_omt" / "seed_0" / "result.json").read_text()
+    )
+    assert omt["status"] == "diverged"
+    log = (exp / "logs" / "Hopper-v4_beta_ad_seed0.log").read_text()
+    assert "(ray)" in log and "stub trainer Hopper-v4/beta_ad/0" in log
+    assert "2 runs: 1 diverged, 1 finished" in proc.stdout
