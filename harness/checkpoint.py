@@ -16,6 +16,7 @@ from __future__ import annotations
 import glob
 import io
 import os
+import signal
 from typing import Any
 
 import numpy as np
@@ -88,10 +89,34 @@ class BufferChunks:
                 os.unlink(path)
 
 
+FAULT_ENV = "SACBETA_FAULT_KILL_IN_CHECKPOINT"
+"""Fault injection for the crash tests: SIGKILL this process halfway through writing the
+N-th checkpoint (after its buffer chunk, before the rename)."""
+
+_saves = [0]
+
+
+def _maybe_die_midway(fh: Any, data: bytes) -> None:
+    target = os.environ.get(FAULT_ENV)
+    _saves[0] += 1
+    if target is not None and _saves[0] == int(target):
+        fh.write(data[: len(data) // 2])
+        fh.flush()
+        os.kill(os.getpid(), signal.SIGKILL)
+
+
 def save_checkpoint(run_dir: str, state: dict[str, Any]) -> None:
     """Atomically write ``checkpoint.pt``."""
     state = {**state, "format_version": FORMAT_VERSION}
-    _torch_save_atomic(os.path.join(run_dir, CHECKPOINT), state)
+
+    def write(fh: Any) -> None:
+        buf = io.BytesIO()
+        torch.save(state, buf)
+        data = buf.getvalue()
+        _maybe_die_midway(fh, data)
+        fh.write(data)
+
+    atomic_write(os.path.join(run_dir, CHECKPOINT), write)
 
 
 def load_checkpoint(run_dir: str) -> dict[str, Any]:

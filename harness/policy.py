@@ -20,6 +20,7 @@ from tianshou.utils.net.common import Net
 from torch import nn
 from torch.distributions import Distribution, Independent
 
+from distributions.normal import TanhNormal
 from distributions.registry import DistOptions, Family
 
 
@@ -107,7 +108,10 @@ class FamilySACPolicy(SACPolicy):
         if self.log_prob_jacobian and self.family.log_abs_det:
             log_prob = log_prob - self.family.log_abs_det * sample.shape[-1]
         act = self.family.to_action(sample)
-        result = Batch(logits=(raw1, raw2), act=act, state=hidden, dist=dist, log_prob=log_prob)
+        # Tianshou's collector logs dist.stddev; like Tianshou's SACPolicy, TanhNormal reports
+        # its pre-tanh Gaussian (the squashed one has no closed-form moments).
+        shown = Independent(base.base, 1) if isinstance(base, TanhNormal) else dist
+        result = Batch(logits=(raw1, raw2), act=act, state=hidden, dist=shown, log_prob=log_prob)
         return cast(DistLogProbBatchProtocol, result)
 
 

@@ -509,6 +509,9 @@ def execute(cfg: Config) -> int:
     if cfg.overwrite and os.path.isdir(cfg.run_dir):
         shutil.rmtree(cfg.run_dir)
     os.makedirs(cfg.run_dir, exist_ok=True)
+    for name in os.listdir(cfg.run_dir):  # temp files of a write killed mid-way
+        if name.startswith(".tmp-"):
+            os.unlink(os.path.join(cfg.run_dir, name))
     if state is None:
         remove_stale_outputs(cfg.run_dir)
     run = Run(cfg)

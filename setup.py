@@ -1,0 +1,28 @@
+"""Install the SAC-Beta reproduction harness: ``pip install -e .[test]``."""
+
+from pathlib import Path
+
+from setuptools import setup
+
+HERE = Path(__file__).parent
+
+
+def requirements(name: str) -> list[str]:
+    lines = (HERE / name).read_text().splitlines()
+    return [line.strip() for line in lines if line.strip() and not line.startswith("#")]
+
+
+setup(
+    name="sac-beta-repro",
+    version="0.1.0",
+    description="Reference reproduction harness for 'Soft Actor-Critic with Beta Policy via "
+    "Implicit Reparameterization Gradients' (Della Libera, 2023)",
+    long_description=(HERE / "README.md").read_text() if (HERE / "README.md").exists() else "",
+    long_description_content_type="text/markdown",
+    python_requires=">=3.11,<3.12",
+    packages=["distributions", "harness"],
+    py_modules=["mujoco_sac", "plot", "sweep", "paper_results"],
+    install_requires=requirements("requirements.txt"),
+    extras_require={"test": requirements("requirements-test.txt"), "ray": ["ray==2.60.0"]},
+    entry_points={"console_scripts": ["mujoco-sac=mujoco_sac:main"]},
+)

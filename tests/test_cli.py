@@ -1,0 +1,131 @@
+"""End-to-end CLI tests: every variant trains a few hundred steps and writes all outputs;
+same seed gives identical curves; bad input exits 2 with one line and writes nothing."""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+
+import pytest
+
+from harness.io import PROGRESS_COLUMNS
+from tests.helpers import TINY, read_progress, run_cli, without_time
+
+VARIANTS = [
+    ("beta_ad", []),
+    ("beta_omt", []),
+    ("normal", []),
+    ("tanh_normal", []),
+    ("beta_omt", ["--ablation", "softplus", "non_concave"]),
+]
+
+
+def _run_dir(root: Path, dist: str, ablation: list[str], seed: int = 0) -> Path:
+    variant = "-".join([dist, *sorted(ablation[1:])])
+    return root / "Hopper-v4" / variant / f"seed_{seed}"
+
+
+@pytest.fixture(scope="module")
+def smoke_root(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    root = tmp_path_factory.mktemp("smoke")
+    for dist, ablation in VARIANTS:
+        proc = run_cli(*TINY, "--dist", dist, *ablation, "--logdir", str(root))
+        assert proc.returncode == 0, proc.stderr[-3000:]
+    return root
+
+
+@pytest.mark.parametrize(("dist", "ablation"), VARIANTS)
+def test_smoke_run_writes_every_output(smoke_root: Path, dist: str, ablation: list[str]) -> None:
+    d = _run_dir(smoke_root, dist, ablation)
+    for name in ("config.json", "progress.csv", "result.json", "policy_best.pt"):
+        assert (d / name).is_file(), name
+    assert (d / "policy_final.pt").is_file() and (d / "checkpoint.pt").is_file()
+    assert any(p.name.startswith("events.out.tfevents") for p in d.iterdir())
+    rows = read_progress(d / "progress.csv")
+    assert list(rows[0]) == list(PROGRESS_COLUMNS)
+    assert [int(r["env_step"]) for r in rows] == [200, 400, 600]
+    assert all(float(r["actor_loss"]) == float(r["actor_loss"]) for r in rows[1:])
+    result = json.loads((d / "result.json").read_text())
+    assert result["status"] == "finished" and result["final_env_step"] == 600
+    assert result["final_return_mean"] == pytest.approx(float(rows[-1]["test_return_mean"]))
+    assert result["steps_per_s"] > 0
+    config = json.loads((d / "config.json").read_text())
+    assert config["dist"] == dist and config["batch_size"] == 32
+    assert config["versions"]["tianshou"].startswith("2.0")
+    assert "git_commit" in config and config["env_backend"] in ("envpool", "gymnasium")
+
+
+@pytest.mark.parametrize("dist", ["beta_ad", "beta_omt"])
+def test_same_seed_gives_identical_progress(smoke_root: Path, tmp_path: Path, dist: str) -> None:
+    proc = run_cli(*TINY, "--dist", dist, "--logdir", str(tmp_path))
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    first = read_progress(_run_dir(smoke_root, dist, []) / "progress.csv")
+    second = read_progress(_run_dir(tmp_path, dist, []) / "progress.csv")
+    assert without_time(first) == without_time(second)
+
+
+def test_other_variants_do_not_import_tensorflow() -> None:
+    code = (
+        "import sys, mujoco_sac; from harness.run import Run; from harness.config import Config;"
+        "import distributions.registry as r;"
+        "assert 'tensorflow' not in sys.modules, 'tensorflow imported'"
+    )
+    import subprocess
+    import sys
+
+    proc = subprocess.run([sys.executable, "-c", code], cwd=Path(__file__).parent.parent)
+    assert proc.returncode == 0
+
+
+BAD_INPUT = [
+    (["--task", "Nope-v9"], "unknown task 'Nope-v9'"),
+    (["--dist", "gamma"], "unknown dist 'gamma'"),
+    (["--dist", "normal", "--ablation", "no_clip"], "does not apply to dist 'normal'"),
+    (["--ablation", "bogus"], "ablation 'bogus' does not apply"),
+    (["--batch-size", "0"], "--batch-size must be positive"),
+    (["--total-steps", "-5"], "--total-steps must be positive"),
+    (["--epoch-steps", "0"], "--epoch-steps must be positive"),
+    (["--hidden-sizes", "0", "4"], "--hidden-sizes must be positive"),
+    (["--start-steps", "700"], "must be below --total-steps"),
+    (["--gamma", "1.5"], "--gamma must be in (0, 1]"),
+    (["--seed", "abc"], "invalid int value"),
+    (["--resume", "--overwrite"], "exclude each other"),
+]
+
+
+@pytest.mark.parametrize(("args", "message"), BAD_INPUT)
+def test_bad_input_exits_2_with_one_line(tmp_path: Path, args: list[str], message: str) -> None:
+    proc = run_cli(*TINY, *args, "--logdir", str(tmp_path / "exp"))
+    assert proc.returncode == 2
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and message in lines[0], proc.stderr
+    assert "Traceback" not in proc.stderr
+    assert not (tmp_path / "exp" / "Hopper-v4").exists()
+
+
+def test_unwritable_logdir(tmp_path: Path) -> None:
+    blocker = tmp_path / "file"
+    blocker.write_text("x")
+    proc = run_cli(*TINY, "--logdir", str(blocker / "sub"))
+    assert proc.returncode == 2 and "cannot write to --logdir" in proc.stderr
+    assert len(proc.stderr.strip().splitlines()) == 1
+
+
+def test_finished_run_is_not_overwritten(smoke_root: Path) -> None:
+    d = _run_dir(smoke_root, "normal", [])
+    before = {p.name: p.stat().st_mtime_ns for p in d.iterdir()}
+    proc = run_cli(*TINY, "--dist", "normal", "--logdir", str(smoke_root))
+    assert proc.returncode == 2 and "already finished" in proc.stderr
+    assert {p.name: p.stat().st_mtime_ns for p in d.iterdir()} == before
+    proc = run_cli(*TINY, "--dist", "normal", "--logdir", str(smoke_root), "--resume")
+    assert proc.returncode == 0 and "nothing to resume" in proc.stdout
+    assert {p.name: p.stat().st_mtime_ns for p in d.iterdir()} == before
+
+
+def test_help_lists_every_flag() -> None:
+    proc = run_cli("--help")
+    assert proc.returncode == 0
+    for flag in ("--dist", "--ablation", "--ad-backend", "--auto-alpha", "--resume", "--device"):
+        assert flag in proc.stdout
+    assert os.path.basename("mujoco_sac.py") in proc.stdout
