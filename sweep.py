@@ -310,10 +310,7 @@ def summary_table(jobs: Sequence[Job]) -> str:
         for j in jobs
     ]
     widths = [max(len(r[i]) for r in [header, *rows]) for i in range(len(header))]
-    lines = [
-        "  ".join(c.ljust(w) for c, w in zip(r, widths)).rstrip()
-        for r in [header, *rows]
-    ]
+    lines = ["  ".join(c.ljust(w) for c, w in zip(r, widths)).rstrip() for r in [header, *rows]]
     lines.insert(1, "  ".join("-" * w for w in widths))
     counts: dict[str, int] = {}
     for j in jobs:
@@ -373,7 +370,7 @@ def run_local(
             if running:
                 time.sleep(poll_s)
     except KeyboardInterrupt:
-        for job, proc, fh, _ in running:
+        for _job, proc, _fh, _ in running:
             proc.terminate()
         for job, proc, fh, t0 in running:
             try:
@@ -391,9 +388,7 @@ def _make_ray_runner() -> Callable[..., tuple[int, float]]:
     """The function a Ray task runs; built in a closure so that Ray pickles it
     by value (workers need not import this module)."""
 
-    def run_subprocess(
-        cmd: list[str], log: str, cwd: str, header: str
-    ) -> tuple[int, float]:
+    def run_subprocess(cmd: list[str], log: str, cwd: str, header: str) -> tuple[int, float]:
         import os as _os
         import subprocess as _sp
         import time as _time
@@ -480,15 +475,9 @@ def build_parser() -> argparse.ArgumentParser:
         description="Run the paper's grid (Fig. 1/Table 2) or the Ant-v4 ablation "
         "(Fig. 2) with mujoco_sac.py. Arguments after '--' go to every run.",
     )
-    p.add_argument(
-        "--ablation", action="store_true", help="run the Fig. 2 ablation grid"
-    )
-    p.add_argument(
-        "--tasks", nargs="+", metavar="TASK", help="tasks (default: the paper's)"
-    )
-    p.add_argument(
-        "--dists", nargs="+", choices=paper.DISTS, metavar="DIST", help="dists"
-    )
+    p.add_argument("--ablation", action="store_true", help="run the Fig. 2 ablation grid")
+    p.add_argument("--tasks", nargs="+", metavar="TASK", help="tasks (default: the paper's)")
+    p.add_argument("--dists", nargs="+", choices=paper.DISTS, metavar="DIST", help="dists")
     p.add_argument(
         "--ablations",
         nargs="+",
@@ -496,12 +485,8 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="ABL",
         help="with --ablation: which ablations besides the baseline (default: all)",
     )
-    p.add_argument(
-        "--seeds", nargs="+", type=int, metavar="N", help="seeds (default 0-4)"
-    )
-    p.add_argument(
-        "--logdir", default="experiments", help="output root (default: experiments)"
-    )
+    p.add_argument("--seeds", nargs="+", type=int, metavar="N", help="seeds (default 0-4)")
+    p.add_argument("--logdir", default="experiments", help="output root (default: experiments)")
     p.add_argument(
         "--jobs",
         type=int,
@@ -515,16 +500,10 @@ def build_parser() -> argparse.ArgumentParser:
         help="--threads of each run (default: max(1, cpu_count // jobs))",
     )
     p.add_argument("--dry-run", action="store_true", help="print the commands and exit")
-    p.add_argument(
-        "--train-cmd", default=None, help=f"trainer command (or ${TRAIN_CMD_ENV})"
-    )
+    p.add_argument("--train-cmd", default=None, help=f"trainer command (or ${TRAIN_CMD_ENV})")
     p.add_argument("--ray", action="store_true", help="run each run as a Ray task")
-    p.add_argument(
-        "--ray-address", default=None, help="address of a running Ray cluster"
-    )
-    p.add_argument(
-        "--gpus-per-run", type=float, default=0.0, help="num_gpus of each Ray task"
-    )
+    p.add_argument("--ray-address", default=None, help="address of a running Ray cluster")
+    p.add_argument("--gpus-per-run", type=float, default=0.0, help="num_gpus of each Ray task")
     return p
 
 
@@ -561,9 +540,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         parser.error("--threads must be >= 1")
 
     root = Path(args.logdir).resolve()
-    specs = expand_grid(
-        args.tasks, args.dists, args.seeds, args.ablation, args.ablations
-    )
+    specs = expand_grid(args.tasks, args.dists, args.seeds, args.ablation, args.ablations)
     jobs = plan(specs, root, train_command(args.train_cmd), threads, extra)
     todo = [j for j in jobs if j.action != "skip"]
     n_skip = len(jobs) - len(todo)

@@ -51,8 +51,14 @@ import torch
 REL_TOL = 1e-13
 """Convergence tolerance of the series/fraction derivative (relative, float64)."""
 
-BLOCK = 32
-"""Series terms / fraction steps evaluated per vectorised block (a power of two)."""
+SERIES_BLOCK = 32
+"""Series terms evaluated per vectorised block."""
+
+FRACTION_BLOCK = 16
+"""Continued-fraction steps per vectorised block (a power of two: one tree product)."""
+
+SERIES_BELOW = 7.0
+"""Use the series where x < max(a + 1, SERIES_BELOW), the continued fraction elsewhere."""
 
 MAX_TERMS = 1024
 """Most series terms or fraction steps per element (TF's float64 kernel stops at 500)."""
@@ -89,7 +95,7 @@ def _series_dlog(a: torch.Tensor, x: torch.Tensor, ell: torch.Tensor) -> torch.T
     ans = torch.ones_like(a)  # S = 1 + sum c_n
     dans = torch.zeros_like(a)  # S' = sum dc_n/da
     rows = torch.arange(n, device=a.device)
-    k = torch.arange(1, BLOCK + 1, device=a.device, dtype=a.dtype)
+    k = torch.arange(1, SERIES_BLOCK + 1, device=a.device, dtype=a.dtype)
     offset = 0
     while True:
         r = a[:, None] + (k + offset)
@@ -98,7 +104,7 @@ def _series_dlog(a: torch.Tensor, x: torch.Tensor, ell: torch.Tensor) -> torch.T
         dc = -c * s
         ans = ans + c.sum(dim=1)
         dans = dans + dc.sum(dim=1)
-        offset += BLOCK
+        offset += SERIES_BLOCK
         done = dc[:, -1].abs() <= REL_TOL * dans.abs()
         if offset >= MAX_TERMS:
             done = torch.ones_like(done)
@@ -132,10 +138,10 @@ def _fraction_dlog(a: torch.Tensor, x: torch.Tensor, ell: torch.Tensor) -> torch
     # State: columns (p, q), rows (k, k-1); layout [2, 2, n].
     st = torch.stack([torch.stack([x + 1.0, x * z0]), torch.stack([one, x])])
     dst = torch.stack([torch.stack([zero, -x]), torch.stack([zero, zero])])
-    k = torch.arange(1, BLOCK + 1, device=a.device, dtype=a.dtype)
+    k = torch.arange(1, FRACTION_BLOCK + 1, device=a.device, dtype=a.dtype)
     offset = 0
     while True:
-        kk = (k + offset).expand(a.shape[0], BLOCK)
+        kk = (k + offset).expand(a.shape[0], FRACTION_BLOCK)
         zk = z0[:, None] + 2.0 * kk
         yck = ((1.0 - a)[:, None] + kk) * kk
         ones, zeros = torch.ones_like(zk), torch.zeros_like(zk)
@@ -146,7 +152,7 @@ def _fraction_dlog(a: torch.Tensor, x: torch.Tensor, ell: torch.Tensor) -> torch
                 *_dual_matmul(m[..., 1::2], dm[..., 1::2], m[..., 0::2], dm[..., 0::2])
             )
         st, dst = _normalise(*_dual_matmul(m[..., 0], dm[..., 0], st, dst))
-        offset += BLOCK
+        offset += FRACTION_BLOCK
         ans = st[:, 0] / st[:, 1]  # convergents K and K - 1
         dans = (dst[:, 0] - ans * dst[:, 1]) / st[:, 1]
         res_all = dans + ans * ell
@@ -175,7 +181,7 @@ def log_gamma_grad_alpha(alpha: torch.Tensor, log_x: torch.Tensor) -> torch.Tens
     lx = log_x.detach().to(torch.float64).reshape(-1)
     x = lx.exp()
     psi = torch.digamma(a)
-    series = x < a + 1.0
+    series = (x < a + 1.0) | (x < SERIES_BELOW)
     if bool(series.all()):
         out = _series_dlog(a, x, lx - psi - a.reciprocal())  # psi(a + 1) = psi(a) + 1/a
     else:

@@ -30,7 +30,9 @@ def beta_concentration(raw: torch.Tensor, ablation: Iterable[str] = ()) -> torch
     opts = set(ablation)
     unknown = opts - set(BETA_ABLATIONS)
     if unknown:
-        raise ValueError(f"unknown Beta ablation(s) {sorted(unknown)}; choose from {BETA_ABLATIONS}")
+        raise ValueError(
+            f"unknown Beta ablation(s) {sorted(unknown)}; choose from {BETA_ABLATIONS}"
+        )
     x = raw if "no_clip" in opts else raw.clamp(*LOG_CLIP)
     conc = F.softplus(x) if "softplus" in opts else torch.exp(x)
     return conc if "non_concave" in opts else conc + 1.0

@@ -113,7 +113,12 @@ def build_parser() -> argparse.ArgumentParser:
     a("--epoch-steps", type=int, default=d.epoch_steps, help="env steps between evaluations")
     a("--test-episodes", type=int, default=d.test_episodes, help="episodes per evaluation")
     a("--device", default=d.device, help="auto, cpu, cuda, cuda:N")
-    a("--threads", type=int, default=d.threads, help="torch/TF threads (0: all cores; 1 is robust when runs share cores)")
+    a(
+        "--threads",
+        type=int,
+        default=d.threads,
+        help="torch/TF threads (0: all cores; 1 is robust when runs share cores)",
+    )
     a("--logdir", default=d.logdir, help="root of {task}/{variant}/seed_{n}/")
     a("--no-envpool", dest="envpool", action="store_false", help="use gymnasium envs")
     a("--resume", action="store_true", help="continue from the run's last checkpoint")

@@ -405,8 +405,11 @@ class Run:
         self.train_collector.reset(reset_buffer=False)
         if not (self.cfg.checkpoint_buffer and state["buffer"]["chunks"] is not None):
             n = min(self.cfg.start_steps or self.cfg.batch_size, self.cfg.buffer_size)
-            print(f"resume: replay buffer not checkpointed; refilling {n} steps with the current "
-                  "policy (not counted in env_step)", flush=True)
+            print(
+                f"resume: replay buffer not checkpointed; refilling {n} steps with the current "
+                "policy (not counted in env_step)",
+                flush=True,
+            )
             self.train_collector.collect(n_step=n)
             self.refill_steps += n
         trainer.start(c["env_step"], c["epoch"], c["update_step"], state["best"])

@@ -63,26 +63,16 @@ def test_beta_log_prob_matches_scipy(cls: type) -> None:
 
 
 @pytest.mark.parametrize("cls", BETAS)
-@pytest.mark.parametrize(
-    "ab", [(1.0, 1.0), (1.5, 6.0), (8.0, 2.5), (1.0 + 1e-6, 1.0 + 7.3)]
-)
+@pytest.mark.parametrize("ab", [(1.0, 1.0), (1.5, 6.0), (8.0, 2.5), (1.0 + 1e-6, 1.0 + 7.3)])
 def test_beta_samples_follow_beta_law(cls: type, ab: tuple[float, float]) -> None:
     """Kolmogorov-Smirnov against scipy's Beta CDF, n = 20000, fixed seed, reject at p < 1e-3."""
     torch.manual_seed(123)
     a, b = ab
-    z = (
-        cls(torch.tensor([a]), torch.tensor([b]))
-        .sample((20000,))
-        .flatten()
-        .double()
-        .numpy()
-    )
+    z = cls(torch.tensor([a]), torch.tensor([b])).sample((20000,)).flatten().double().numpy()
     assert st.kstest(z, st.beta(a, b).cdf).pvalue > 1e-3
 
 
-def _fd_omt_reference(
-    z: np.ndarray, a: np.ndarray, b: np.ndarray, wrt: str
-) -> np.ndarray:
+def _fd_omt_reference(z: np.ndarray, a: np.ndarray, b: np.ndarray, wrt: str) -> np.ndarray:
     """-dI_z(a, b)/d(param) / pdf(z) with central finite differences of scipy's betainc."""
     h = 1e-6
     if wrt == "a":
@@ -119,9 +109,7 @@ def test_mc_gradient_of_moments_is_unbiased(cls: type, power: int) -> None:
     z = cls(a.expand(n), b.expand(n)).rsample()
     per_sample = []
     for i in range(0, n, 25_000):
-        (g,) = torch.autograd.grad(
-            (z[i : i + 25_000] ** power).sum(), a, retain_graph=True
-        )
+        (g,) = torch.autograd.grad((z[i : i + 25_000] ** power).sum(), a, retain_graph=True)
         per_sample.append(g.item())
     # Per-sample derivative d(z^k)/da for the SE: k z^(k-1) dz/da, obtained with a vector vjp.
     a_vec = torch.full((n,), a0, requires_grad=True)
@@ -132,9 +120,7 @@ def test_mc_gradient_of_moments_is_unbiased(cls: type, power: int) -> None:
     if power == 1:  # E[z] = a / (a + b)
         exact = b0 / s**2
     else:  # E[z^2] = a (a + 1) / (s (s + 1))
-        exact = ((2 * a0 + 1) * s * (s + 1) - a0 * (a0 + 1) * (2 * s + 1)) / (
-            s * (s + 1)
-        ) ** 2
+        exact = ((2 * a0 + 1) * s * (s + 1) - a0 * (a0 + 1) * (2 * s + 1)) / (s * (s + 1)) ** 2
     assert abs(mc - exact) < 4 * se + 1e-4, (mc, exact, se)
     assert abs(sum(per_sample) / n - exact) < 4 * se + 1e-4
 
@@ -162,9 +148,7 @@ def test_tanh_normal_log_prob_and_shapes() -> None:
     expected = st.norm.logpdf(x.numpy(), loc.numpy(), scale.numpy()) - np.log(
         1 - y.numpy() ** 2 + np.finfo(np.float32).eps
     )
-    np.testing.assert_allclose(
-        d.log_prob(y).detach().numpy(), expected, rtol=1e-4, atol=1e-3
-    )
+    np.testing.assert_allclose(d.log_prob(y).detach().numpy(), expected, rtol=1e-4, atol=1e-3)
     torch.testing.assert_close(d.mode, torch.tanh(loc))
     assert d.expand(torch.Size([2, 5, 3])).rsample().shape == (2, 5, 3)
 

@@ -46,7 +46,9 @@ def test_sigkill_mid_epoch_then_resume(tmp_path: Path, reference: Path) -> None:
     d = _dir(tmp_path)
     env = {**os.environ, "TF_CPP_MIN_LOG_LEVEL": "3"}
     cmd = [sys.executable, str(ROOT / "mujoco_sac.py"), *LONG, "--logdir", str(tmp_path)]
-    proc = subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    proc = subprocess.Popen(
+        cmd, cwd=ROOT, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE
+    )
     deadline = time.time() + 240
     while time.time() < deadline:  # wait for the evaluation at step 600, then kill mid-epoch
         if (d / "progress.csv").exists() and len(read_progress(d / "progress.csv")) >= 3:
