@@ -64,21 +64,6 @@ import numpy as np
 
 import paper_results as paper
 
-#: Columns of ``progress.csv`` written by ``mujoco_sac.py`` (output contract).
-PROGRESS_COLUMNS = (
-    "env_step",
-    "update_step",
-    "epoch",
-    "wall_time_s",
-    "test_return_mean",
-    "test_return_std",
-    "test_length_mean",
-    "actor_loss",
-    "critic1_loss",
-    "critic2_loss",
-    "alpha",
-    "alpha_loss",
-)
 #: The columns this script needs.
 REQUIRED_COLUMNS = ("env_step", "test_return_mean")
 #: Top-level directories of the root that are not tasks.
@@ -190,9 +175,7 @@ def load_progress(path: Path) -> tuple[np.ndarray, np.ndarray, list[str]]:
             notes.append(f"repeated env_step {step} (resumed run?): kept the last row")
         by_step[step] = ret
     if dropped_nonfinite:
-        notes.append(
-            f"dropped {dropped_nonfinite} row(s) with a non-finite test return"
-        )
+        notes.append(f"dropped {dropped_nonfinite} row(s) with a non-finite test return")
     if not by_step:
         if not data:
             raise NoEvaluations("no evaluation rows yet")
@@ -245,9 +228,7 @@ def _load_run(task: str, variant: str, seed: int, run_dir: Path) -> Run | None:
     try:
         steps, returns, notes = load_progress(csv_path)
     except NoEvaluations:
-        warn(
-            f"{name}: progress.csv has no evaluations yet (crashed or just started): left out"
-        )
+        warn(f"{name}: progress.csv has no evaluations yet (crashed or just started): left out")
         return None
     except MalformedCSV as exc:
         warn(f"{name}: malformed progress.csv ({exc}): left out")
@@ -259,9 +240,7 @@ def _load_run(task: str, variant: str, seed: int, run_dir: Path) -> Run | None:
         status = "unfinished"
         if (run_dir / "result.json").exists():
             warn(f"{name}: unreadable result.json: treated as unfinished")
-        warn(
-            f"{name}: unfinished (no result.json): used up to env_step {int(steps[-1])}"
-        )
+        warn(f"{name}: unfinished (no result.json): used up to env_step {int(steps[-1])}")
     else:
         status = str(result.get("status", "unknown"))
     return Run(task, variant, seed, run_dir, steps, returns, status, result)
@@ -416,11 +395,7 @@ def final_table(
     """``{task: {variant: Cell}}`` for the given variants (cells without runs absent)."""
     table: dict[str, dict[str, Cell]] = {}
     for task in ordered_tasks(grouped):
-        row = {
-            v: final_cell(grouped[task][v], ddof)
-            for v in variants
-            if v in grouped[task]
-        }
+        row = {v: final_cell(grouped[task][v], ddof) for v in variants if v in grouped[task]}
         if row:
             table[task] = row
     return table
@@ -456,6 +431,22 @@ def _std_note(ddof: int) -> str:
     )
 
 
+def _table_rows(
+    table: dict[str, dict[str, Cell]], variants: Sequence[str], with_paper: bool
+) -> list[tuple[str, list[tuple[Cell | None, bool, Any, bool]]]]:
+    """Rows of Table 2: per task, per variant (our cell, ours best?, paper cell, paper best?)."""
+    rows = []
+    for task in ordered_tasks(set(table) | (set(paper.TABLE2) if with_paper else set())):
+        row = table.get(task, {})
+        best = best_variants(row)
+        entries = []
+        for v in variants:
+            p = paper.TABLE2.get(task, {}).get(v) if with_paper else None
+            entries.append((row.get(v), v in best, p, paper.TABLE2_BOLD.get(task) == v))
+        rows.append((task, entries))
+    return rows
+
+
 def table2_markdown(
     table: dict[str, dict[str, Cell]],
     variants: Sequence[str] = paper.DISTS,
@@ -480,37 +471,27 @@ def table2_markdown(
         f"(std: {_std_note(ddof)}; final = last evaluation of each seed; "
         "n = number of seeds, then the smallest final env step among them; "
         "bold = best mean of the row"
-        + (
-            ", separately for this run and for the paper's Table 2"
-            if with_paper
-            else ""
-        )
+        + (", separately for this run and for the paper's Table 2" if with_paper else "")
         + ").",
         "",
         "| " + " | ".join(head) + " |",
         "|" + "|".join(["---"] + [":---:"] * (len(head) - 1)) + "|",
     ]
-    tasks = ordered_tasks(set(table) | (set(paper.TABLE2) if with_paper else set()))
-    for task in tasks:
-        row = table.get(task, {})
-        best = best_variants(row)
+    for task, entries in _table_rows(table, variants, with_paper):
         cells = [task]
-        for v in variants:
-            c = row.get(v)
+        for c, bold, p, p_bold in entries:
             if c is None:
                 cells.append("—")
             else:
                 m, s = _fmt_num(c.mean, decimals), _fmt_num(c.two_std, decimals)
-                val = f"**{m} ± {s}**" if v in best else f"{m} ± {s}"
+                val = f"**{m} ± {s}**" if bold else f"{m} ± {s}"
                 cells.append(f"{val} (n={c.n}, {_fmt_steps(c.min_step)})")
             if with_paper:
-                p = paper.TABLE2.get(task, {}).get(v)
                 if p is None:
                     cells.append("—")
                 else:
                     pv = f"{p.mean:.0f} ± {p.two_std:.0f}"
-                    bold = paper.TABLE2_BOLD.get(task) == v
-                    cells.append(f"**{pv}**" if bold else pv)
+                    cells.append(f"**{pv}**" if p_bold else pv)
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
 
@@ -561,27 +542,18 @@ def table2_latex(
     if with_paper:
         lines.append("    " + " & ".join(sub) + r" \\")
     lines.append(r"    \hline \hline")
-    tasks = ordered_tasks(set(table) | (set(paper.TABLE2) if with_paper else set()))
-    for task in tasks:
-        row = table.get(task, {})
-        best = best_variants(row)
+    for task, entries in _table_rows(table, variants, with_paper):
         cells = [task]
-        for v in variants:
-            c = row.get(v)
+        for c, bold, p, p_bold in entries:
             if c is None:
                 cells.append("--")
             else:
                 cells.append(
-                    val(c.mean, c.two_std, v in best)
+                    val(c.mean, c.two_std, bold)
                     + rf" {{\scriptsize ({c.n}, {_fmt_steps(c.min_step)})}}"
                 )
             if with_paper:
-                p = paper.TABLE2.get(task, {}).get(v)
-                cells.append(
-                    "--"
-                    if p is None
-                    else val(p.mean, p.two_std, paper.TABLE2_BOLD.get(task) == v)
-                )
+                cells.append("--" if p is None else val(p.mean, p.two_std, p_bold))
         lines.append("    " + " & ".join(cells) + r" \\")
     lines += [
         r"    \hline",
@@ -674,8 +646,7 @@ def aggregate_statistics(
 
     out: dict[str, Any] = {
         "normalisation": "final return / paper's SAC-TanhNormal final return (Table 2) "
-        "on the same task: "
-        + ", ".join(f"{t} {paper.normaliser(t):.0f}" for t in paper.TASKS),
+        "on the same task: " + ", ".join(f"{t} {paper.normaliser(t):.0f}" for t in paper.TASKS),
         "bootstrap": {"method": "stratified, percentile", "reps": reps, "seed": seed},
         "confidence": 0.95,
         "variants": {},
@@ -683,11 +654,7 @@ def aggregate_statistics(
     }
 
     def usable(v: str) -> list[str]:
-        return [
-            t
-            for t in paper.TASKS
-            if v in table.get(t, {}) and table[t][v].n >= min_seeds
-        ]
+        return [t for t in paper.TASKS if v in table.get(t, {}) and table[t][v].n >= min_seeds]
 
     def ci(point: Any, interval: Any) -> dict[str, Any]:
         return {
@@ -699,14 +666,10 @@ def aggregate_statistics(
         tasks = usable(v)
         if not tasks:
             if any(v in row for row in table.values()):
-                warn(
-                    f"aggregate: {v} has no paper task with >= {min_seeds} seeds: skipped"
-                )
+                warn(f"aggregate: {v} has no paper task with >= {min_seeds} seeds: skipped")
             continue
         if len(tasks) < 2:
-            warn(
-                f"aggregate: {v} has only {len(tasks)} task ({tasks[0]}): a per-task estimate"
-            )
+            warn(f"aggregate: {v} has only {len(tasks)} task ({tasks[0]}): a per-task estimate")
         scores = score_matrix(table, v, tasks)
         if len({table[t][v].n for t in tasks}) > 1:
             warn(
@@ -732,9 +695,7 @@ def aggregate_statistics(
             if any(x in row for row in table.values()) or any(
                 baseline in row for row in table.values()
             ):
-                warn(
-                    f"aggregate: {key}: no common task with >= {min_seeds} seeds each: skipped"
-                )
+                warn(f"aggregate: {key}: no common task with >= {min_seeds} seeds each: skipped")
             continue
         sx, sy = score_matrix(table, x, tasks), score_matrix(table, baseline, tasks)
         with _global_numpy_seed(seed):
@@ -888,17 +849,13 @@ def make_figures(
         finally:
             plt.close(fig)
 
-    fig1_tasks = [
-        t for t in ordered_tasks(grouped) if any(v in grouped[t] for v in paper.DISTS)
-    ]
+    fig1_tasks = [t for t in ordered_tasks(grouped) if any(v in grouped[t] for v in paper.DISTS)]
     if not fig1_tasks:
         warn("Fig. 1: no runs of beta_ad/beta_omt/normal/tanh_normal: skipped")
     for task in fig1_tasks:
 
         def one(axes: Any, task: str = task) -> None:
-            notes.extend(
-                draw_panel(axes[0, 0], task, grouped[task], paper.DISTS, ddof, radius)
-            )
+            notes.extend(draw_panel(axes[0, 0], task, grouped[task], paper.DISTS, ddof, radius))
 
         figure(f"fig1_{task}", (4.2, 3.2), one)
     if fig1_tasks:
@@ -924,16 +881,12 @@ def make_figures(
         )
     for task, base, variants in groups:
 
-        def ablation(
-            axes: Any, task: str = task, base: str = base, vs: Any = variants
-        ) -> None:
+        def ablation(axes: Any, task: str = task, base: str = base, vs: Any = variants) -> None:
             ax = axes[0, 0]
             notes.extend(draw_panel(ax, task, grouped[task], vs, ddof, radius))
             ax.set_title(f"Ablation of {paper.label(base)} on {task}")
 
-        stem = f"fig2_ablation_{task}" + (
-            "" if base == paper.ABLATION_DIST else f"_{base}"
-        )
+        stem = f"fig2_ablation_{task}" + ("" if base == paper.ABLATION_DIST else f"_{base}")
         figure(stem, (5.0, 3.6), ablation)
     return written, notes
 
@@ -967,16 +920,10 @@ def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         description="Fig. 1, Fig. 2, Table 2 and rliable aggregates from a run tree."
     )
-    p.add_argument(
-        "--root", default="experiments", help="run tree (default: experiments)"
-    )
+    p.add_argument("--root", default="experiments", help="run tree (default: experiments)")
     p.add_argument("--out", default=None, help="output dir (default: {root}/figures)")
-    p.add_argument(
-        "--bootstrap-reps", type=int, default=2000, help="bootstrap reps (2000)"
-    )
-    p.add_argument(
-        "--bootstrap-seed", type=int, default=0, help="bootstrap RNG seed (0)"
-    )
+    p.add_argument("--bootstrap-reps", type=int, default=2000, help="bootstrap reps (2000)")
+    p.add_argument("--bootstrap-seed", type=int, default=0, help="bootstrap RNG seed (0)")
     p.add_argument(
         "--ddof",
         type=int,
@@ -984,16 +931,10 @@ def build_parser() -> argparse.ArgumentParser:
         choices=(0, 1),
         help="std estimator: 1 = sample std (default), 0 = population std",
     )
-    p.add_argument(
-        "--smooth-radius", type=int, default=1, help="moving-average radius (1)"
-    )
+    p.add_argument("--smooth-radius", type=int, default=1, help="moving-average radius (1)")
     p.add_argument("--decimals", type=int, default=0, help="decimals in the tables (0)")
-    p.add_argument(
-        "--formats", nargs="+", default=["png", "pdf"], help="figure formats"
-    )
-    p.add_argument(
-        "--no-aggregate", action="store_true", help="skip the rliable statistics"
-    )
+    p.add_argument("--formats", nargs="+", default=["png", "pdf"], help="figure formats")
+    p.add_argument("--no-aggregate", action="store_true", help="skip the rliable statistics")
     return p
 
 
@@ -1021,13 +962,10 @@ def run(args: argparse.Namespace) -> list[Path]:
     for task, base, variants in ablation_groups(grouped):
         t = final_table({task: grouped[task]}, variants, args.ddof)
         title = f"Ablation of {paper.label(base)} on {task} (Fig. 2)"
-        abl_md.append(
-            table2_markdown(t, variants, args.ddof, args.decimals, False, title)
-        )
+        abl_md.append(table2_markdown(t, variants, args.ddof, args.decimals, False, title))
         status = {v: _status_counts(c.statuses) for v, c in t.get(task, {}).items()}
         abl_md.append(
-            "Run status: "
-            + "; ".join(f"{paper.label(v)}: {s}" for v, s in status.items())
+            "Run status: " + "; ".join(f"{paper.label(v)}: {s}" for v, s in status.items())
         )
         abl_tex.append(
             table2_latex(
@@ -1042,16 +980,12 @@ def run(args: argparse.Namespace) -> list[Path]:
             )
         )
     if abl_md:
-        (out / "table_ablation.md").write_text(
-            "\n\n".join(abl_md) + "\n", encoding="utf-8"
-        )
+        (out / "table_ablation.md").write_text("\n\n".join(abl_md) + "\n", encoding="utf-8")
         (out / "table_ablation.tex").write_text("\n".join(abl_tex), encoding="utf-8")
         written += [out / "table_ablation.md", out / "table_ablation.tex"]
         print("\n\n".join(abl_md) + "\n")
 
-    figs, notes = make_figures(
-        grouped, out, args.ddof, args.smooth_radius, args.formats
-    )
+    figs, notes = make_figures(grouped, out, args.ddof, args.smooth_radius, args.formats)
     written += figs
     for note in notes:
         print(f"note: {note}")
@@ -1065,9 +999,7 @@ def run(args: argparse.Namespace) -> list[Path]:
         except Exception as exc:  # noqa: BLE001 - report, keep the other outputs
             warn(f"aggregate statistics failed ({type(exc).__name__}: {exc}): skipped")
     if agg is not None:
-        (out / "aggregate.json").write_text(
-            json.dumps(agg, indent=2) + "\n", encoding="utf-8"
-        )
+        (out / "aggregate.json").write_text(json.dumps(agg, indent=2) + "\n", encoding="utf-8")
         agg_md = aggregate_markdown(agg)
         (out / "aggregate.md").write_text(agg_md, encoding="utf-8")
         written += [out / "aggregate.json", out / "aggregate.md"]
@@ -1098,9 +1030,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"plot.py: warning: {msg}", file=sys.stderr)
     notes_path = out / "notes.txt"
     previous = notes_path.read_text(encoding="utf-8") if notes_path.exists() else ""
-    notes_path.write_text(
-        "".join(f"warning: {m}\n" for m in messages) + previous, encoding="utf-8"
-    )
+    notes_path.write_text("".join(f"warning: {m}\n" for m in messages) + previous, encoding="utf-8")
     print(f"wrote {len(written)} files to {out} ({len(messages)} warning(s))")
     return 0
 

@@ -51,7 +51,7 @@ import torch
 REL_TOL = 1e-13
 """Convergence tolerance of the series/fraction derivative (relative, float64)."""
 
-SERIES_BLOCK = 32
+SERIES_BLOCK = 16
 """Series terms evaluated per vectorised block."""
 
 FRACTION_BLOCK = 16
@@ -86,38 +86,41 @@ def _normalise(m: torch.Tensor, dm: torch.Tensor) -> tuple[torch.Tensor, torch.T
 def _series_dlog(a: torch.Tensor, x: torch.Tensor, ell: torch.Tensor) -> torch.Tensor:
     """d log x / da from the forward-mode-differentiated power series (use for x < a + 1).
 
-    ``ell`` is log x - psi(a + 1).
+    ``ell`` is log x - psi(a + 1). Per block of terms n = o+1 .. o+K, with C_n = prod x/(a+j)
+    and S_n = sum 1/(a+j) over j = o+1 .. n (cumulative product and sum), the terms are
+    c_n = c_o C_n and dc_n/da = -c_n (s_o + S_n).
     """
-    n = a.shape[0]
     out = torch.empty_like(a)
-    c_last = torch.ones_like(a)  # c_0 = 1
-    s_last = torch.zeros_like(a)  # sum_{k<=0} 1/(a+k)
+    c_o = torch.ones_like(a)  # c_0 = 1
+    s_o = torch.zeros_like(a)  # s_0 = 0
     ans = torch.ones_like(a)  # S = 1 + sum c_n
     dans = torch.zeros_like(a)  # S' = sum dc_n/da
-    rows = torch.arange(n, device=a.device)
+    rows = torch.arange(a.shape[0], device=a.device)
     k = torch.arange(1, SERIES_BLOCK + 1, device=a.device, dtype=a.dtype)
     offset = 0
     while True:
-        r = a[:, None] + (k + offset)
-        c = c_last[:, None] * torch.cumprod(x[:, None] / r, dim=1)
-        s = s_last[:, None] + torch.cumsum(r.reciprocal(), dim=1)
-        dc = -c * s
-        ans = ans + c.sum(dim=1)
-        dans = dans + dc.sum(dim=1)
+        inv = (a[:, None] + (k + offset)).reciprocal_()
+        cp = torch.cumprod(inv.mul(x[:, None]), dim=1)
+        cs = torch.cumsum(inv, dim=1)
+        sum_c = cp.sum(dim=1)
+        sum_cs = torch.linalg.vecdot(cp, cs)
+        ans = ans + c_o * sum_c
+        dans = dans - c_o * (s_o * sum_c + sum_cs)
+        c_o = c_o * cp[:, -1]
+        s_o = s_o + cs[:, -1]
         offset += SERIES_BLOCK
-        done = dc[:, -1].abs() <= REL_TOL * dans.abs()
+        done = c_o * s_o <= REL_TOL * dans.abs()
         if offset >= MAX_TERMS:
             done = torch.ones_like(done)
         if bool(done.all()):
             out[rows] = -(dans + ans * ell) / a
             return out
         if bool(done.any()):
-            out[rows[done]] = -(dans[done] + ans[done] * ell[done]) / a[done]
-            keep = ~done
+            d = done.nonzero().squeeze(1)
+            out[rows[d]] = -(dans[d] + ans[d] * ell[d]) / a[d]
+            keep = (~done).nonzero().squeeze(1)
             a, x, ell, rows = a[keep], x[keep], ell[keep], rows[keep]
-            c_last, s_last, ans, dans = c[keep, -1], s[keep, -1], ans[keep], dans[keep]
-        else:
-            c_last, s_last = c[:, -1], s[:, -1]
+            c_o, s_o, ans, dans = c_o[keep], s_o[keep], ans[keep], dans[keep]
 
 
 def _fraction_dlog(a: torch.Tensor, x: torch.Tensor, ell: torch.Tensor) -> torch.Tensor:

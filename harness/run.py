@@ -328,6 +328,14 @@ class Run:
         else:
             row["alpha"] = self.algo.alpha.value
         self.progress.append(row)
+        speed = (
+            (trainer._env_step - self.cfg.start_steps) / self.train_time if self.train_time else 0
+        )
+        print(
+            f"env_step {trainer._env_step:>8d} | test return {t['mean']:9.2f} +- {t['std']:7.2f} "
+            f"| length {row['test_length_mean']:6.1f} | {speed:6.1f} steps/s",
+            flush=True,
+        )
 
     def result(self, trainer: HarnessTrainer, status: str, reason: str | None = None) -> dict:
         trained = trainer._env_step - self.cfg.start_steps

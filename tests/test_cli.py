@@ -129,3 +129,12 @@ def test_help_lists_every_flag() -> None:
     for flag in ("--dist", "--ablation", "--ad-backend", "--auto-alpha", "--resume", "--device"):
         assert flag in proc.stdout
     assert os.path.basename("mujoco_sac.py") in proc.stdout
+
+
+def test_gymnasium_fallback_runs(tmp_path: Path) -> None:
+    proc = run_cli(*TINY, "--dist", "tanh_normal", "--no-envpool", "--logdir", str(tmp_path))
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    d = _run_dir(tmp_path, "tanh_normal", [])
+    assert json.loads((d / "config.json").read_text())["env_backend"] == "gymnasium"
+    assert [int(r["env_step"]) for r in read_progress(d / "progress.csv")] == [200, 400, 600]
+    assert "test return" in proc.stdout

@@ -23,8 +23,9 @@ if str(REPO) not in sys.path:
 
 paper = importlib.import_module("paper_results")
 plot = importlib.import_module("plot")
+PROGRESS_COLUMNS = importlib.import_module("harness.io").PROGRESS_COLUMNS
 
-HEADER = ",".join(plot.PROGRESS_COLUMNS)
+HEADER = ",".join(PROGRESS_COLUMNS)
 STEPS = list(range(10_000, 55_000, 5_000))  # 9 evaluations: 10k (after warm-up) .. 50k
 OFFSETS = [-200.0, -100.0, 0.0, 100.0, 200.0]  # seeds 0..4: mean 0, sample std 158.11
 SAMPLE_STD = math.sqrt(sum(o * o for o in OFFSETS) / (len(OFFSETS) - 1))
