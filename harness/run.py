@@ -176,6 +176,16 @@ class HarnessTrainer(OffPolicyTrainer):
             "epoch": self._best_epoch,
         }
 
+    eval_time = 0.0
+    """Seconds spent in evaluations (Tianshou's sync Collector does not time them)."""
+
+    def _test_step(self, *args: Any, **kwargs: Any) -> Any:
+        t = time.time()
+        try:
+            return super()._test_step(*args, **kwargs)
+        finally:
+            self.eval_time += time.time() - t
+
     def initial_test(self) -> Any:
         return self._test_step(force_update_best=True, log_msg_prefix="Initial test step")[0]
 
@@ -425,9 +435,9 @@ class Run:
         return trainer
 
     def _epoch(self, trainer: HarnessTrainer) -> None:
-        t, test_before = time.time(), self.test_collector.collect_time
+        t, test_before = time.time(), trainer.eval_time
         stats = trainer.execute_epoch()
-        test_dt = self.test_collector.collect_time - test_before
+        test_dt = trainer.eval_time - test_before
         self.test_time += test_dt
         self.train_time += time.time() - t - test_dt
         self._check_parameters()
