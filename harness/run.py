@@ -24,6 +24,7 @@ from tianshou.algorithm import SAC
 from tianshou.algorithm.modelfree.sac import AutoAlpha
 from tianshou.algorithm.optim import AdamOptimizerFactory
 from tianshou.data import Collector, ReplayBuffer
+from tianshou.data.buffer.buffer_base import MalformedBufferError
 from tianshou.trainer import OffPolicyTrainer, OffPolicyTrainerParams
 from tianshou.utils import TensorboardLogger
 from tianshou.utils.net.common import Net
@@ -35,6 +36,7 @@ from distributions.registry import DistOptions, get_family
 from harness import checkpoint as ckpt
 from harness.config import Config, UsageError
 from harness.envs import EnvBundle, make_envs
+from harness.fast_sac import IncrementalNullCheckMixin
 from harness.io import ProgressCSV, check_writable, read_json, write_json
 from harness.policy import DistributionActor, FamilySACPolicy, NonFiniteParameterError
 from harness.seeding import rng_state, seed_everything, set_rng_state
@@ -48,7 +50,12 @@ class DivergenceError(FloatingPointError):
     """A loss, a gradient or a distribution parameter became NaN or infinite."""
 
 
-DIVERGENCE = (DivergenceError, NonFiniteParameterError, NonFiniteGradientError)
+DIVERGENCE = (
+    DivergenceError,
+    NonFiniteParameterError,
+    NonFiniteGradientError,
+    MalformedBufferError,
+)
 
 
 def resolve_device(device: str) -> torch.device:
@@ -150,12 +157,15 @@ def install_gradient_checks(algo: SAC) -> None:
         opt._optim.register_step_pre_hook(_grad_check_hook(name))
 
 
-class HarnessTrainer(OffPolicyTrainer):
+class HarnessTrainer(IncrementalNullCheckMixin, OffPolicyTrainer):
     """Tianshou's off-policy trainer with counters we can set (warm-up offset, resume).
 
     Training, collection, testing and logging are Tianshou's; this subclass only (1) starts at
-    given counters instead of zero, (2) checks every update's losses for NaN/inf and (3) logs
-    update statistics against ``env_step`` so TensorBoard has one x-axis.
+    given counters instead of zero, (2) checks every update's losses for NaN/inf, (3) logs
+    update statistics against ``env_step`` so TensorBoard has one x-axis, (4) times the
+    evaluations and (5) checks each new transition for NaN once instead of rescanning the whole
+    buffer after every step (Tianshou's ``buffer.hasnull()`` makes a 10^6-step run quadratic:
+    ~175 ms per step with a full buffer on a 2-core CPU).
     """
 
     def start(self, env_step: int, epoch: int, update_step: int, best: dict | None) -> None:
