@@ -103,7 +103,9 @@ class BetaAD(Beta):
     :param concentration1: alpha (> 0).
     :param concentration0: beta (> 0).
     :param backend: ``"tfp"`` (TensorFlow Probability's gamma sampler and ``random_gamma_grad``,
-        the paper's reference implementation) or ``"torch"`` (the same estimator in PyTorch).
+        the paper's reference implementation) or ``"torch"`` (the same estimator without
+        TensorFlow: Eigen's ``gamma_sample_der_alpha`` ported to float64, numba-compiled on the
+        CPU, vectorised torch code elsewhere; see ``distributions/gamma_ad.py``).
     """
 
     arg_constraints = {
@@ -135,8 +137,11 @@ class BetaAD(Beta):
         shape = self._extended_shape(torch.Size(sample_shape))
         a = self.concentration1.expand(shape)
         b = self.concentration0.expand(shape)
-        z = _BridgeSample.apply(a, b, _sampler_for(self.backend))
-        return clamp_sample(z)
+        sampler = _sampler_for(self.backend)
+        if not torch.is_grad_enabled():  # e.g. the target and env-step samples: no derivatives
+            z, _, _ = sampler(a.detach(), b.detach(), False)
+            return clamp_sample(z)
+        return clamp_sample(_BridgeSample.apply(a, b, sampler))
 
     def sample(self, sample_shape: torch.Size | tuple[int, ...] = torch.Size()) -> torch.Tensor:
         with torch.no_grad():

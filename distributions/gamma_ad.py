@@ -1,218 +1,419 @@
-"""Native PyTorch implicit reparameterization gradients for Gamma and Beta samples (no TensorFlow).
+"""Implicit reparameterization gradients for Gamma and Beta samples without TensorFlow.
 
-This is the estimator of "SAC-Beta-AD" (paper, Sec. 3.2) computed without TensorFlow: the
-implicit reparameterization gradient of Figurnov, Mohamed & Mnih (2018), "Implicit
-Reparameterization Gradients", Eq. (5): for x ~ Gamma(alpha, 1) with CDF P(alpha, x) (the
-regularised lower incomplete gamma function),
+The estimator of "SAC-Beta-AD" (paper, Sec. 3.2) without TensorFlow: the implicit
+reparameterization gradient of Figurnov, Mohamed & Mnih (2018), "Implicit Reparameterization
+Gradients", Eq. (5). For x ~ Gamma(a, 1) with CDF P(a, x), the regularised lower incomplete
+gamma function,
 
-    dx/dalpha = -(dP(alpha, x)/dalpha) / p(x | alpha),
+    dx/da = -(dP(a, x)/da) / p(x | a),
 
-where dP/dalpha is obtained, as in TensorFlow's ``RandomGammaGrad`` (Eigen's
-``gamma_sample_der_alpha``, after Moore 1982, Algorithm AS 187), by forward-mode
-differentiation -- dual numbers (value, d/dalpha) -- of the two classical evaluations of
-P(alpha, x):
+where dP/da comes, as in TensorFlow's ``RandomGammaGrad`` (Eigen's ``gamma_sample_der_alpha``,
+after Moore 1982, Algorithm AS 187), from forward-mode differentiation -- dual numbers
+(value, d/da) -- of one of two classical evaluations of P(a, x):
 
-* the power series  P = x^a e^-x / Gamma(a+1) * (1 + sum_n x^n / ((a+1)...(a+n))), for x < a + 1;
-* the continued fraction of Q = 1 - P = x^a e^-x / Gamma(a) * p_k/q_k (three-term recurrences
-  for p_k, q_k), otherwise.
+* the power series  P = x^a e^-x / Gamma(a + 1) * S,  S = 1 + sum_n x^n / ((a+1)...(a+n));
+* the continued fraction  Q = 1 - P = x^a e^-x / Gamma(a) * F,  F = lim p_k / q_k (three-term
+  recurrences for p_k and q_k).
 
-The density's factor x^a e^-x / Gamma(a) cancels analytically, so we return
-d log x / dalpha directly (no ``lgamma``, no underflow for tiny x):
+The density's factor x^a e^-x / Gamma(a) cancels analytically, so we return d log x / da,
+which needs only log x (no underflow for tiny draws, no ``lgamma``):
 
-* series:  d log x/da = -(S' + S (log x - psi(a + 1))) / a,  S = 1 + sum_n c_n, S' = dS/da;
-* fraction: d log x/da = F' + F (log x - psi(a)),             F = p_k / q_k,    F' = dF/da.
+* series:    d log x/da = -(S' + S (log x - psi(a + 1))) / a,
+* fraction:  d log x/da =   F' + F (log x - psi(a)).
 
-The evaluation is vectorised for small-batch speed rather than iterated term by term: the
-series' terms and their derivatives come from one ``cumprod``/``cumsum`` over a block of terms
-(c_n = prod_k x/(a+k), dc_n/da = -c_n sum_k 1/(a+k)), and a block of fraction steps is one
-product of 2x2 recurrence matrices evaluated as a balanced tree of dual-number matrix products
-(so the Python cost is logarithmic in the number of steps). Blocks repeat, on the rows not yet
-converged, until the derivative converges to ~1e-13 relative. Internals are float64; float32 in,
-float32 out. All code is device-agnostic tensor code (CPU or CUDA).
+Two implementations of the same estimator, both with float64 internals (float32 in, float32
+out):
 
-Beta(a, b) samples are z = g1 / (g1 + g2) = sigmoid(log g1 - log g2), g1 ~ Gamma(a, 1),
-g2 ~ Gamma(b, 1), computed in log space as TensorFlow Probability does. Since
-dz/dg1 = z (1 - z) / g1 and dz/dg2 = -z (1 - z) / g2 (and g1 depends only on a, g2 only on b):
+* ``"numba"`` (CPU tensors, default there): Eigen's float64 loop ported line by line -- same
+  series/fraction switch (fraction iff x > 1 and x > a), recurrences, stopping rules and 500
+  iteration cap -- compiled with numba (a dependency of Tianshou). It matches mpmath to ~1e-13
+  and TF's float64 ``RandomGammaGrad`` to < 1e-12 (``tests/test_gamma_ad.py``).
+  Differences: our output is d log x/da, and we do not return 0 where Eigen's x^a e^-x/Gamma(a)
+  underflows (tiny x), since the log-space form needs no such cut-off.
+* ``"torch"`` (any device, e.g. CUDA; the fallback without numba): device-agnostic tensor
+  code, vectorised across samples *and* terms. A block of series terms is one ``cumprod`` and
+  one ``cumsum`` (c_n = prod_j x/(a+j), dc_n/da = -c_n sum_j 1/(a+j), the dual part of the
+  recurrence in closed form); a block of fraction steps is the product of the 2x2 recurrence
+  matrices as a balanced tree, in dual numbers carried as complex a + i h (h = 2^-200, so h^2
+  vanishes below double precision and complex arithmetic *is* dual arithmetic). Series for
+  x < max(10, a + 1) (cheaper per term in this form; < 1e-10 lost to cancellation), fraction
+  beyond; blocks repeat on unconverged rows until a 1e-13 relative change.
 
-    dz/da =  z (1 - z) d log g1 / da,      dz/db = -z (1 - z) d log g2 / db.
+Beta(a, b) draws are z = g1 / (g1 + g2) = sigmoid(log g1 - log g2), g1 ~ Gamma(a, 1),
+g2 ~ Gamma(b, 1), in log space as TensorFlow Probability does. With dz/dg1 = z (1 - z) / g1,
+dz/dg2 = -z (1 - z) / g2, and g1 depending on a only, g2 on b only:
 
-Gamma draws use ``torch._standard_gamma`` (torch's global generator, so ``torch.manual_seed``
-makes them reproducible); for concentrations < 1 the draw is Gamma(a + 1) * U^(1/a), taken in
-log space (as TFP's CPU sampler does), so tiny draws keep their gradient.
+    dz/da = z (1 - z) d log g1/da,      dz/db = -z (1 - z) d log g2/db.
 
-Cross-checked against ``tf.raw_ops.RandomGammaGrad`` and an mpmath high-precision derivative
-in ``tests/test_gamma_ad.py``.
+Gamma draws use ``torch._standard_gamma`` (torch's global generator: ``torch.manual_seed``
+makes them reproducible). For concentrations < 1 the draw is Gamma(a + 1) U^(1/a), formed in log
+space as in TFP's CPU sampler, so tiny draws keep a finite log and gradient.
 """
 
 from __future__ import annotations
 
+import math
+from typing import Any
+
+import numpy as np
 import torch
 
+IMPLS = ("auto", "numba", "torch")
+"""``"auto"``: numba for CPU tensors when numba is importable, else the torch code."""
+
+EIGEN_MAX_ITER = 500
+"""Eigen's iteration cap for float64 ``gamma_sample_der_alpha`` (used by the numba kernel)."""
+
 REL_TOL = 1e-13
-"""Convergence tolerance of the series/fraction derivative (relative, float64)."""
+"""Torch path: stop when the derivative changes by less than this (relative) over a step."""
 
 SERIES_BLOCK = 16
-"""Series terms evaluated per vectorised block."""
+"""Torch path: series terms per vectorised block."""
 
 FRACTION_BLOCK = 16
-"""Continued-fraction steps per vectorised block (a power of two: one tree product)."""
+"""Torch path: fraction steps per vectorised block (a power of two: one tree product)."""
 
-SERIES_BELOW = 7.0
-"""Use the series where x < max(a + 1, SERIES_BELOW), the continued fraction elsewhere."""
+SERIES_BELOW = 10.0
+"""Torch path: series where x < max(SERIES_BELOW, a + 1), fraction elsewhere. The fraction
+needs <= 10 steps for x >= 10, but a step costs ~10 series terms in the vectorised form; below
+x = 10 the series loses < 1e-10 to cancellation."""
 
 MAX_TERMS = 1024
-"""Most series terms or fraction steps per element (TF's float64 kernel stops at 500)."""
+"""Torch path: most series terms or fraction steps per element."""
 
-_TINY = 1e-300
-
-
-def _dual_matmul(
-    a: torch.Tensor, da: torch.Tensor, b: torch.Tensor, db: torch.Tensor
-) -> tuple[torch.Tensor, torch.Tensor]:
-    """Product of batched 2x2 dual matrices (a + eps da)(b + eps db); layout ``[2, 2, ...]``."""
-
-    def mm(x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
-        return x[:, 0:1] * y[0:1] + x[:, 1:2] * y[1:2]
-
-    return mm(a, b), mm(da, b) + mm(a, db)
+DUAL_H = 2.0**-200
+"""Torch path: dual-number step; a + eps is carried as the complex a + i h (d/da = Im / h)."""
 
 
-def _normalise(m: torch.Tensor, dm: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """Rescale each dual matrix by its largest |entry| (the convergents are scale-free)."""
-    s = m.abs().amax(dim=(0, 1), keepdim=True).clamp_min(_TINY)
-    return m / s, dm / s
+try:  # numba ships with Tianshou; without it the torch code path is used everywhere
+    from numba.extending import register_jitable as _jitable
+except ImportError:  # pragma: no cover
+
+    def _jitable(fn: Any) -> Any:
+        return fn
+
+
+@_jitable
+def _dlog_one(a: float, lx: float) -> float:  # pragma: no cover - compiled by numba
+    """d log x / da at (a, log x): Eigen's ``gamma_sample_der_alpha`` in float64.
+
+    ``igamma_generic_impl`` picks the fraction iff x > 1 and x > a; ``igamma_series_impl`` and
+    ``igammac_cf_impl`` are transcribed in SAMPLE_DERIVATIVE mode with their stopping rules
+    and 500-iteration cap; the final factor x (and Eigen's ``main_igamma_term == 0`` cut-off)
+    are dropped to return d log x/da. Plain Python; numba compiles it into the loops below.
+    """
+    machep = 1.1102230246251565e-16  # cephes_helper<double>::machep() = eps / 2
+    big = 4503599627370496.0  # 1 / eps
+    biginv = 2.220446049250313e-16
+    if not a > 0.0 or lx != lx:
+        return math.nan
+    x = math.exp(lx)
+    # psi(a): recurrence up to z >= 10, then the asymptotic series (error ~1e-16).
+    z = a
+    psi = 0.0
+    while z < 10.0:
+        psi -= 1.0 / z
+        z += 1.0
+    iz2 = 1.0 / (z * z)
+    poly = iz2 * (
+        1.0 / 12
+        - iz2
+        * (
+            1.0 / 120
+            - iz2 * (1.0 / 252 - iz2 * (1.0 / 240 - iz2 * (1.0 / 132 - iz2 * (691.0 / 32760))))
+        )
+    )
+    psi += math.log(z) - 0.5 / z - poly
+    if x > 1.0 and x > a:  # igammac_cf_impl
+        y = 1.0 - a
+        zz = x + y + 1.0
+        c = 0.0
+        pkm2 = 1.0
+        qkm2 = x
+        pkm1 = x + 1.0
+        qkm1 = zz * x
+        ans = pkm1 / qkm1
+        dpkm2 = 0.0
+        dqkm2 = 0.0
+        dpkm1 = 0.0
+        dqkm1 = -x
+        dans = (dpkm1 - ans * dqkm1) / qkm1
+        for _ in range(EIGEN_MAX_ITER):
+            c += 1.0
+            y += 1.0
+            zz += 2.0
+            yc = y * c
+            pk = pkm1 * zz - pkm2 * yc
+            qk = qkm1 * zz - qkm2 * yc
+            dpk = dpkm1 * zz - pkm1 - dpkm2 * yc + pkm2 * c
+            dqk = dqkm1 * zz - qkm1 - dqkm2 * yc + qkm2 * c
+            if qk != 0.0:
+                ans = pk / qk
+                dans_prev = dans
+                dans = (dpk - ans * dqk) / qk
+                if abs(dans - dans_prev) <= machep:
+                    break
+            pkm2 = pkm1
+            pkm1 = pk
+            qkm2 = qkm1
+            qkm1 = qk
+            dpkm2 = dpkm1
+            dpkm1 = dpk
+            dqkm2 = dqkm1
+            dqkm1 = dqk
+            if abs(pk) > big:
+                pkm2 *= biginv
+                pkm1 *= biginv
+                qkm2 *= biginv
+                qkm1 *= biginv
+                dpkm2 *= biginv
+                dpkm1 *= biginv
+                dqkm2 *= biginv
+                dqkm1 *= biginv
+        return dans + ans * (lx - psi)
+    # igamma_series_impl
+    r = a
+    c = 1.0
+    ans = 1.0
+    dc = 0.0
+    dans = 0.0
+    for _ in range(EIGEN_MAX_ITER):
+        r += 1.0
+        term = x / r
+        dterm = -x / (r * r)
+        dc = term * dc + dterm * c
+        dans += dc
+        c *= term
+        ans += c
+        if abs(dc) <= machep * abs(dans):
+            break
+    return -(dans + ans * (lx - psi - 1.0 / a)) / a
+
+
+def _dlog_loop(a: Any, log_x: Any, out: Any) -> None:  # pragma: no cover - compiled
+    """out[i] = d log x/da at (a[i], log_x[i]) (numpy float64 arrays)."""
+    for i in range(a.shape[0]):
+        out[i] = _dlog_one(a[i], log_x[i])
+
+
+def _beta_loop(conc: Any, g: Any, u: Any, need_grad: bool, out: Any) -> None:  # pragma: no cover
+    """Beta draws and derivatives from gamma draws, fused (numpy float64 arrays).
+
+    ``conc`` = (a, b) flat (2n), ``g`` their Gamma draws (of a + 1 where a < 1, then scaled by
+    ``u``^(1/a) in log space; ``u`` empty when no concentration is < 1). ``out`` rows:
+    z, dz/da, dz/db, log g1, log g2.
+    """
+    n = conc.shape[0] // 2
+    for i in range(n):
+        lg1 = math.log(g[i])
+        lg2 = math.log(g[n + i])
+        if u.shape[0]:
+            if conc[i] < 1.0:
+                lg1 += math.log1p(-u[i]) / conc[i]
+            if conc[n + i] < 1.0:
+                lg2 += math.log1p(-u[n + i]) / conc[n + i]
+        t = lg1 - lg2  # z = sigmoid(t)
+        if t >= 0.0:
+            z = 1.0 / (1.0 + math.exp(-t))
+        else:
+            e = math.exp(t)
+            z = e / (1.0 + e)
+        out[0, i] = z
+        out[3, i] = lg1
+        out[4, i] = lg2
+        if need_grad:
+            zz = z * (1.0 - z)
+            out[1, i] = zz * _dlog_one(conc[i], lg1)
+            out[2, i] = -zz * _dlog_one(conc[n + i], lg2)
+
+
+_NUMBA: dict[str, Any] = {}
+
+
+def _numba_kernels() -> dict[str, Any] | None:
+    """The compiled loops, or ``None`` without numba (compiled on first use, cached on disk)."""
+    if "kernels" not in _NUMBA:
+        try:
+            import numba
+        except ImportError:  # pragma: no cover
+            _NUMBA["kernels"] = None
+        else:
+            jit = numba.njit(cache=True, nogil=True)
+            _NUMBA["kernels"] = {"dlog": jit(_dlog_loop), "beta": jit(_beta_loop)}
+    return _NUMBA["kernels"]
 
 
 def _series_dlog(a: torch.Tensor, x: torch.Tensor, ell: torch.Tensor) -> torch.Tensor:
-    """d log x / da from the forward-mode-differentiated power series (use for x < a + 1).
+    """d log x / da by the forward-mode-differentiated power series.
 
-    ``ell`` is log x - psi(a + 1). Per block of terms n = o+1 .. o+K, with C_n = prod x/(a+j)
-    and S_n = sum 1/(a+j) over j = o+1 .. n (cumulative product and sum), the terms are
-    c_n = c_o C_n and dc_n/da = -c_n (s_o + S_n).
+    ``ell`` is log x - psi(a + 1). A block of terms n = o+1 .. o+K has, with
+    C_n = prod x/(a+j), S_n = sum 1/(a+j) over j = o+1 .. n (one ``cumprod``, one ``cumsum``),
+    c_n = c_o C_n and dc_n/da = -c_n (s_o + S_n): the dual part of Eigen's recurrence in closed
+    form. Rows not converged after a block continue with the next one.
     """
-    out = torch.empty_like(a)
-    c_o = torch.ones_like(a)  # c_0 = 1
-    s_o = torch.zeros_like(a)  # s_0 = 0
+    out = rows = None  # rows: indices of the rows still iterating (None: all of them)
     ans = torch.ones_like(a)  # S = 1 + sum c_n
     dans = torch.zeros_like(a)  # S' = sum dc_n/da
-    rows = torch.arange(a.shape[0], device=a.device)
+    c_o = torch.ones_like(a)  # last term so far (c_0 = 1)
+    s_o = torch.zeros_like(a)  # sum 1/(a+j) so far
     k = torch.arange(1, SERIES_BLOCK + 1, device=a.device, dtype=a.dtype)
     offset = 0
     while True:
         inv = (a[:, None] + (k + offset)).reciprocal_()
-        cp = torch.cumprod(inv.mul(x[:, None]), dim=1)
+        cp = torch.cumprod(inv * x[:, None], dim=1)
         cs = torch.cumsum(inv, dim=1)
         sum_c = cp.sum(dim=1)
-        sum_cs = torch.linalg.vecdot(cp, cs)
         ans = ans + c_o * sum_c
-        dans = dans - c_o * (s_o * sum_c + sum_cs)
+        dans = dans - c_o * (s_o * sum_c + torch.linalg.vecdot(cp, cs))
         c_o = c_o * cp[:, -1]
         s_o = s_o + cs[:, -1]
         offset += SERIES_BLOCK
-        done = c_o * s_o <= REL_TOL * dans.abs()
-        if offset >= MAX_TERMS:
-            done = torch.ones_like(done)
-        if bool(done.all()):
-            out[rows] = -(dans + ans * ell) / a
+        todo = c_o * s_o > REL_TOL * dans.abs()
+        more = offset < MAX_TERMS and bool(todo.any())
+        res = -(dans + ans * ell) / a
+        if rows is None and not more:
+            return res
+        if rows is None:
+            out = res
+            rows = torch.arange(a.shape[0], device=a.device)
+        else:
+            out[rows] = res
+        if not more:
             return out
-        if bool(done.any()):
-            d = done.nonzero().squeeze(1)
-            out[rows[d]] = -(dans[d] + ans[d] * ell[d]) / a[d]
-            keep = (~done).nonzero().squeeze(1)
-            a, x, ell, rows = a[keep], x[keep], ell[keep], rows[keep]
-            c_o, s_o, ans, dans = c_o[keep], s_o[keep], ans[keep], dans[keep]
+        i = todo.nonzero().squeeze(1)
+        a, x, ell, ans, dans, c_o, s_o, rows = (
+            t[i] for t in (a, x, ell, ans, dans, c_o, s_o, rows)
+        )
 
 
 def _fraction_dlog(a: torch.Tensor, x: torch.Tensor, ell: torch.Tensor) -> torch.Tensor:
-    """d log x / da from the forward-mode-differentiated continued fraction (x >= a + 1).
+    """d log x / da by the forward-mode-differentiated continued fraction.
 
-    ``ell`` is log x - psi(a).
-
-    Eigen's recurrence (``igammac_cf_impl``): with y_k = 1 - a + k, z_k = x + 2 - a + 2k,
-    (p_k, p_{k-1}) = M_k (p_{k-1}, p_{k-2}), M_k = [[z_k, -y_k k], [1, 0]], and the same for q;
-    dM_k/da = [[-1, k], [0, 0]]. Start: p_0 = x + 1, p_-1 = 1, q_0 = x (x + 2 - a), q_-1 = x,
-    dq_0/da = -x. A block of steps is the product M_K ... M_1 (dual), by pairwise tree reduction.
+    ``ell`` is log x - psi(a). Eigen's recurrence (``igammac_cf_impl``): with y_k = 1 - a + k,
+    z_k = x + 2 - a + 2k, (p_k, p_{k-1}) = M_k (p_{k-1}, p_{k-2}), M_k = [[z_k, -y_k k], [1, 0]],
+    the same for q, from p_0 = x + 1, p_-1 = 1, q_0 = x (x + 2 - a), q_-1 = x, and
+    F = p_k / q_k. In dual numbers a -> a + eps. A block of steps is the product
+    M_K ... M_1, formed as a balanced tree (each M_k scaled by 1/Re z_k, which cancels in
+    p/q). Rows not converged after a block continue with the next one.
     """
-    n = a.shape[0]
-    out = torch.empty_like(a)
-    rows = torch.arange(n, device=a.device)
-    one, zero = torch.ones_like(a), torch.zeros_like(a)
-    z0 = x + 2.0 - a
-    # State: columns (p, q), rows (k, k-1); layout [2, 2, n].
-    st = torch.stack([torch.stack([x + 1.0, x * z0]), torch.stack([one, x])])
-    dst = torch.stack([torch.stack([zero, -x]), torch.stack([zero, zero])])
+    out = rows = None
+    ad = torch.complex(a, torch.full_like(a, DUAL_H))  # a + eps
+    z0 = x + 2.0 - ad
+    # State: rows (k, k-1), columns (p, q); layout [2, 2, n].
+    one = torch.ones_like(z0)
+    st = torch.stack([torch.stack([x + 1.0, x * z0]), torch.stack([one, x * one])])
     k = torch.arange(1, FRACTION_BLOCK + 1, device=a.device, dtype=a.dtype)
     offset = 0
     while True:
-        kk = (k + offset).expand(a.shape[0], FRACTION_BLOCK)
+        kk = k + offset
         zk = z0[:, None] + 2.0 * kk
-        yck = ((1.0 - a)[:, None] + kk) * kk
-        ones, zeros = torch.ones_like(zk), torch.zeros_like(zk)
-        m = torch.stack([torch.stack([zk, -yck]), torch.stack([ones, zeros])])
-        dm = torch.stack([torch.stack([-ones, kk]), torch.stack([zeros, zeros])])
-        while m.shape[-1] > 1:  # tree product: later steps multiply from the left
-            m, dm = _normalise(
-                *_dual_matmul(m[..., 1::2], dm[..., 1::2], m[..., 0::2], dm[..., 0::2])
-            )
-        st, dst = _normalise(*_dual_matmul(m[..., 0], dm[..., 0], st, dst))
+        scale = zk.real.reciprocal()
+        yck = ((1.0 - ad)[:, None] + kk) * (kk * scale)
+        m = torch.stack(
+            [torch.stack([zk * scale, -yck]), torch.stack([scale + 0j, torch.zeros_like(zk)])]
+        )
+        while m.shape[-1] > 1:  # later steps multiply from the left
+            m = _cmatmul(m[..., 1::2], m[..., 0::2])
+        st = _cmatmul(m[..., 0], st)
+        st = st / st.real.abs().amax(dim=(0, 1), keepdim=True)
         offset += FRACTION_BLOCK
-        ans = st[:, 0] / st[:, 1]  # convergents K and K - 1
-        dans = (dst[:, 0] - ans * dst[:, 1]) / st[:, 1]
-        res_all = dans + ans * ell
-        res = res_all[0]
-        done = (res - res_all[1]).abs() <= REL_TOL * res.abs()
-        if offset >= MAX_TERMS:
-            done = torch.ones_like(done)
-        if bool(done.all()):
+        f = st[:, 0] / st[:, 1]  # convergents K and K - 1, as dual numbers
+        r = f.imag / DUAL_H + f.real * ell
+        res = r[0]
+        todo = (res - r[1]).abs() > REL_TOL * res.abs()
+        more = offset < MAX_TERMS and bool(todo.any())
+        if rows is None and not more:
+            return res
+        if rows is None:
+            out = res
+            rows = torch.arange(a.shape[0], device=a.device)
+        else:
             out[rows] = res
+        if not more:
             return out
-        if bool(done.any()):
-            out[rows[done]] = res[done]
-            keep = ~done
-            a, x, ell, z0, rows = a[keep], x[keep], ell[keep], z0[keep], rows[keep]
-            st, dst = st[..., keep], dst[..., keep]
+        i = todo.nonzero().squeeze(1)
+        ad, z0, ell, rows, st = ad[i], z0[i], ell[i], rows[i], st[..., i]
 
 
-def log_gamma_grad_alpha(alpha: torch.Tensor, log_x: torch.Tensor) -> torch.Tensor:
+def _cmatmul(x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
+    """Batched 2x2 matrix product, layout ``[2, 2, ...]``."""
+    return x[:, 0:1] * y[0:1] + x[:, 1:2] * y[1:2]
+
+
+def _dlog_torch(a: torch.Tensor, lx: torch.Tensor) -> torch.Tensor:
+    """Torch path of :func:`log_gamma_grad_alpha` (flat float64 tensors, any device)."""
+    x = lx.exp()
+    psi = torch.digamma(a)
+    series = (x < SERIES_BELOW) | (x < a + 1.0)
+    n_s = int(series.sum())
+    if n_s == a.shape[0]:
+        return _series_dlog(a, x, lx - psi - a.reciprocal())  # psi(a + 1) = psi(a) + 1/a
+    if n_s == 0:
+        return _fraction_dlog(a, x, lx - psi)
+    out = torch.empty_like(a)
+    cols = torch.stack((a, x, lx, psi))
+    i_s = series.nonzero().squeeze(1)
+    a_s, x_s, lx_s, psi_s = cols[:, i_s]
+    out[i_s] = _series_dlog(a_s, x_s, lx_s - psi_s - a_s.reciprocal())
+    i_f = (~series).nonzero().squeeze(1)
+    a_f, x_f, lx_f, psi_f = cols[:, i_f]
+    out[i_f] = _fraction_dlog(a_f, x_f, lx_f - psi_f)
+    return out
+
+
+def _resolve(impl: str, device: torch.device) -> str:
+    if impl not in IMPLS:
+        raise ValueError(f"unknown implementation {impl!r}; choose from {IMPLS}")
+    if impl == "auto":
+        return "numba" if device.type == "cpu" and _numba_kernels() is not None else "torch"
+    if impl == "numba" and (device.type != "cpu" or _numba_kernels() is None):
+        raise RuntimeError("the numba implementation needs numba and CPU tensors")
+    return impl
+
+
+def log_gamma_grad_alpha(
+    alpha: torch.Tensor, log_x: torch.Tensor, impl: str = "auto"
+) -> torch.Tensor:
     """d log x / d alpha for x ~ Gamma(alpha, 1), given log x (implicit reparameterization).
 
     Equals ``RandomGammaGrad(alpha, x) / x`` of TensorFlow (Figurnov et al. 2018), computed in
-    float64 and returned in the dtype of ``alpha``. Shapes must match.
+    float64 and returned in the dtype (and on the device) of ``alpha``.
+
+    :param alpha: concentrations (> 0), any shape.
+    :param log_x: log of the Gamma(alpha, 1) draws, same shape.
+    :param impl: ``"auto"``, ``"numba"`` (CPU) or ``"torch"`` (any device); see module doc.
     """
-    dtype = alpha.dtype
-    a = alpha.detach().to(torch.float64).reshape(-1)
-    lx = log_x.detach().to(torch.float64).reshape(-1)
-    x = lx.exp()
-    psi = torch.digamma(a)
-    series = (x < a + 1.0) | (x < SERIES_BELOW)
-    if bool(series.all()):
-        out = _series_dlog(a, x, lx - psi - a.reciprocal())  # psi(a + 1) = psi(a) + 1/a
+    a = alpha.detach().to(torch.float64).reshape(-1).contiguous()
+    lx = log_x.detach().to(a.device, torch.float64).reshape(-1).contiguous()
+    if _resolve(impl, a.device) == "numba":
+        out_np = np.empty(a.shape[0])
+        _numba_kernels()["dlog"](a.numpy(), lx.numpy(), out_np)
+        out = torch.from_numpy(out_np)
     else:
-        out = torch.empty_like(a)
-        idx_s = series.nonzero().squeeze(1)
-        idx_f = (~series).nonzero().squeeze(1)
-        if idx_s.numel():
-            a_s = a[idx_s]
-            out[idx_s] = _series_dlog(
-                a_s, x[idx_s], lx[idx_s] - psi[idx_s] - a_s.reciprocal()
-            )
-        out[idx_f] = _fraction_dlog(a[idx_f], x[idx_f], lx[idx_f] - psi[idx_f])
-    return out.reshape(alpha.shape).to(dtype)
+        out = _dlog_torch(a, lx)
+    return out.reshape(alpha.shape).to(alpha.dtype)
 
 
-def gamma_grad_alpha(alpha: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
+def gamma_grad_alpha(alpha: torch.Tensor, x: torch.Tensor, impl: str = "auto") -> torch.Tensor:
     """dx/d alpha = -(dP(alpha, x)/d alpha) / p(x | alpha) for x ~ Gamma(alpha, 1).
 
-    The per-sample implicit reparameterization gradient of Figurnov et al. (2018), Eq. (5);
-    the same quantity as TensorFlow's ``tf.raw_ops.RandomGammaGrad(alpha, x)``. 0 at x = 0.
+    The per-sample implicit reparameterization gradient of Figurnov et al. (2018), Eq. (5): the
+    quantity of TensorFlow's ``tf.raw_ops.RandomGammaGrad(alpha, x)``; 0 at x = 0 (as there).
+
+    :param alpha: concentrations (> 0), any shape.
+    :param x: Gamma(alpha, 1) draws (>= 0), same shape.
+    :param impl: see :func:`log_gamma_grad_alpha`.
     """
     x64 = x.detach().to(torch.float64)
-    d = log_gamma_grad_alpha(alpha.to(torch.float64), x64.log())
+    d = log_gamma_grad_alpha(alpha.to(torch.float64), x64.log(), impl)
     return torch.where(x64 > 0, x64 * d, torch.zeros_like(d)).to(alpha.dtype)
 
 
 def sample_log_gamma(alpha: torch.Tensor) -> torch.Tensor:
-    """log g, g ~ Gamma(alpha, 1), float64, from torch's global generator (log space for alpha < 1)."""
+    """log g, g ~ Gamma(alpha, 1), in float64, from torch's global generator.
+
+    For alpha < 1: log Gamma(alpha + 1) + log(U) / alpha (log space, as TFP's CPU sampler).
+    """
     a = alpha.detach().to(torch.float64)
     small = a < 1.0
     if not bool(small.any()):
@@ -222,25 +423,60 @@ def sample_log_gamma(alpha: torch.Tensor) -> torch.Tensor:
     return boosted + torch.where(small, torch.log1p(-u) / a, torch.zeros_like(a))
 
 
-def sample_beta_with_grads(
-    a: torch.Tensor, b: torch.Tensor, need_grad: bool
-) -> tuple[torch.Tensor, torch.Tensor | None, torch.Tensor | None]:
-    """Sample z ~ Beta(a, b); return z and, if ``need_grad``, dz/da and dz/db (same contract as
-    :func:`distributions.tfp_bridge.sample_beta_with_grads`).
-
-    :param a: concentration1 (any shape, float32 or float64, any device).
-    :param b: concentration0, same shape as ``a``.
-    :param need_grad: whether to compute the implicit gradients (Figurnov et al. 2018).
-    """
-    shape, dtype = a.shape, a.dtype
-    ab = torch.stack((a.detach(), b.detach())).to(torch.float64).reshape(-1)
+def _beta_draw(
+    a: torch.Tensor, b: torch.Tensor, need_grad: bool, impl: str
+) -> tuple[torch.Tensor, ...]:
+    """Flat float64 (z, dz/da, dz/db, log g1, log g2); derivatives ``None`` unless needed."""
+    ab = torch.stack((a.detach().reshape(-1), b.detach().reshape(-1))).to(torch.float64)
+    ab = ab.reshape(-1)
+    if _resolve(impl, ab.device) == "numba":
+        # Same draws as the torch code (same RNG calls); the rest fused in one compiled loop,
+        # which also keeps MKL's multithreaded log/exp out of the way for these small arrays.
+        conc = ab.numpy()
+        small = conc < 1.0
+        boost = bool(small.any())
+        g = torch._standard_gamma(torch.from_numpy(np.where(small, conc + 1.0, conc)))
+        u = torch.rand_like(ab) if boost else torch.empty(0, dtype=torch.float64)
+        out = np.empty((5, conc.shape[0] // 2))
+        _numba_kernels()["beta"](conc, g.numpy(), u.numpy(), need_grad, out)
+        z, da, db, lg1, lg2 = torch.from_numpy(out)
+        return (z, da, db, lg1, lg2) if need_grad else (z, None, None, lg1, lg2)
     log_g = sample_log_gamma(ab)
     lg1, lg2 = log_g.reshape(2, -1)
     z = torch.sigmoid(lg1 - lg2)
     if not need_grad:
-        return z.reshape(shape).to(dtype), None, None
-    dlog = log_gamma_grad_alpha(ab, log_g).reshape(2, -1)
+        return z, None, None, lg1, lg2
+    dlog = log_gamma_grad_alpha(ab, log_g, impl).reshape(2, -1)
     zz = z * (1.0 - z)
-    da = zz * dlog[0]
-    db = -zz * dlog[1]
-    return tuple(t.reshape(shape).to(dtype) for t in (z, da, db))  # type: ignore[return-value]
+    return z, zz * dlog[0], -zz * dlog[1], lg1, lg2
+
+
+def sample_beta_with_grads(
+    a: torch.Tensor, b: torch.Tensor, need_grad: bool, impl: str = "auto"
+) -> tuple[torch.Tensor, torch.Tensor | None, torch.Tensor | None]:
+    """Sample z ~ Beta(a, b); return z and, if ``need_grad``, dz/da and dz/db.
+
+    Same contract as :func:`distributions.tfp_bridge.sample_beta_with_grads` (the
+    ``backend="torch"`` sampler of :class:`distributions.beta.BetaAD`).
+
+    :param a: concentration1 (any shape, float32 or float64, any device).
+    :param b: concentration0, same shape as ``a``.
+    :param need_grad: whether to compute the implicit gradients (Figurnov et al. 2018).
+    :param impl: see :func:`log_gamma_grad_alpha`.
+    :returns: tensors with the shape, dtype and device of ``a``.
+    """
+    z, da, db, _, _ = _beta_draw(a, b, need_grad, impl)
+    out = tuple(None if t is None else t.reshape(a.shape).to(a.dtype) for t in (z, da, db))
+    return out  # type: ignore[return-value]
+
+
+def sample_beta_with_gammas(
+    a: torch.Tensor, b: torch.Tensor, impl: str = "auto"
+) -> dict[str, torch.Tensor]:
+    """Diagnostics: one Beta draw per element with the gamma draws behind it (flat, float64).
+
+    :returns: ``z``, ``dz_da``, ``dz_db``, ``log_g1``, ``log_g2`` -- the same draw and
+        derivatives that :func:`sample_beta_with_grads` returns for the same torch RNG state.
+    """
+    z, da, db, lg1, lg2 = _beta_draw(a, b, True, impl)
+    return {"z": z, "dz_da": da, "dz_db": db, "log_g1": lg1, "log_g2": lg2}
