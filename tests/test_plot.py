@@ -74,8 +74,7 @@ def write_run(
     for i, (s, r) in enumerate(zip(steps, returns)):
         loss = "" if i == 0 else "0.5"
         lines.append(
-            f"{s},{max(0, s - 10000)},{i},{i * 1.5},{r},12.0,1000.0,{loss},"
-            f"{loss},{loss},0.2,"
+            f"{s},{max(0, s - 10000)},{i},{i * 1.5},{r},12.0,1000.0,{loss},{loss},{loss},0.2,"
         )
     (run_dir / "progress.csv").write_text("\n".join(lines) + "\n")
     dist, _, abl = variant.partition("-")
@@ -189,9 +188,7 @@ def test_table2_numbers_bold_and_seed_counts(full_root: Path) -> None:
     md = plot.table2_markdown(table)
     two_std = f"{2 * SAMPLE_STD:.0f}"  # 316
     assert two_std == "316"
-    lines = {
-        ln.split("|")[1].strip(): ln for ln in md.splitlines() if ln.startswith("| ")
-    }
+    lines = {ln.split("|")[1].strip(): ln for ln in md.splitlines() if ln.startswith("| ")}
     for task, row in FINAL.items():
         cells = [c.strip() for c in lines[task].strip().strip("|").split("|")]
         assert cells[0] == task
@@ -236,9 +233,7 @@ def test_table2_counts_partial_cells(tmp_path: Path) -> None:
 
 
 def test_aggregate_statistics_normalised_and_reproducible(full_root: Path) -> None:
-    table = plot.final_table(
-        plot.group_runs(plot.discover_runs(full_root)), paper.DISTS
-    )
+    table = plot.final_table(plot.group_runs(plot.discover_runs(full_root)), paper.DISTS)
     agg = plot.aggregate_statistics(table, reps=200, seed=3)
     tn = agg["variants"]["tanh_normal"]
     # tanh_normal finals average to the paper's normaliser on every task
@@ -257,9 +252,7 @@ def test_aggregate_statistics_normalised_and_reproducible(full_root: Path) -> No
     state = np.random.get_state()[1].copy()
     again = plot.aggregate_statistics(table, reps=200, seed=3)
     assert again == agg
-    np.testing.assert_array_equal(
-        np.random.get_state()[1], state
-    )  # global RNG restored
+    np.testing.assert_array_equal(np.random.get_state()[1], state)  # global RNG restored
     md = plot.aggregate_markdown(agg)
     assert "IQM" in md and "SAC-TanhNormal final return" in md
 

@@ -108,19 +108,13 @@ def run_all(
 def commands(stdout: str) -> list[list[str]]:
     """The trainer commands printed by --dry-run."""
     return [
-        shlex.split(ln)
-        for ln in stdout.splitlines()
-        if ln and not ln.startswith(("sweep:", "#"))
+        shlex.split(ln) for ln in stdout.splitlines() if ln and not ln.startswith(("sweep:", "#"))
     ]
 
 
 def calls(run_dir: Path) -> list[list[str]]:
     path = run_dir / "calls.txt"
-    return (
-        [json.loads(ln) for ln in path.read_text().splitlines()]
-        if path.exists()
-        else []
-    )
+    return [json.loads(ln) for ln in path.read_text().splitlines()] if path.exists() else []
 
 
 # -------------------------------------------------------------------- grids
@@ -165,9 +159,7 @@ def test_dry_run_prints_commands(tmp_path: Path, stub_env: dict[str, str]) -> No
     cmds = commands(proc.stdout)
     assert len(cmds) == 20
     assert sum("--ablation" in c for c in cmds) == 15
-    assert {c[c.index("--ablation") + 1] for c in cmds if "--ablation" in c} == set(
-        paper.ABLATIONS
-    )
+    assert {c[c.index("--ablation") + 1] for c in cmds if "--ablation" in c} == set(paper.ABLATIONS)
 
     proc = run_all(
         [
@@ -191,16 +183,12 @@ def test_dry_run_prints_commands(tmp_path: Path, stub_env: dict[str, str]) -> No
     assert all(c[-2:] == ["--total-steps", "20000"] for c in cmds)
     assert all(c[c.index("--threads") + 1] == str(cores) for c in cmds)
 
-    proc = run_all(
-        ["--dry-run", "--seeds", "0", "--", "--threads", "3"], stub_env, tmp_path
-    )
+    proc = run_all(["--dry-run", "--seeds", "0", "--", "--threads", "3"], stub_env, tmp_path)
     cmds = commands(proc.stdout)
     assert all(c.count("--threads") == 1 and c[-1] == "3" for c in cmds)
 
 
-def test_reserved_or_bad_arguments_exit_2(
-    tmp_path: Path, stub_env: dict[str, str]
-) -> None:
+def test_reserved_or_bad_arguments_exit_2(tmp_path: Path, stub_env: dict[str, str]) -> None:
     proc = run_all(["--dry-run", "--", "--seed", "3"], stub_env, tmp_path)
     assert proc.returncode == 2 and "--seed" in proc.stderr
     proc = run_all(["--dry-run", "--dists", "gamma"], stub_env, tmp_path)
@@ -219,9 +207,7 @@ def test_runs_logs_skip_and_resume(tmp_path: Path, stub_env: dict[str, str]) -> 
     done = exp / "Hopper-v4" / "beta_ad" / "seed_0"
     done.mkdir(parents=True)
     (done / "result.json").write_text(
-        json.dumps(
-            {"status": "finished", "final_return_mean": 1.5, "final_env_step": 5}
-        )
+        json.dumps({"status": "finished", "final_return_mean": 1.5, "final_env_step": 5})
     )
     half = exp / "Hopper-v4" / "beta_omt" / "seed_1"
     half.mkdir(parents=True)
@@ -254,10 +240,7 @@ def test_runs_logs_skip_and_resume(tmp_path: Path, stub_env: dict[str, str]) -> 
     # live status lines (one per launched run) and the summary table
     status_lines = [ln for ln in out.splitlines() if ln.startswith("[")]
     assert len(status_lines) == 3
-    assert any(
-        "Hopper-v4 beta_ad seed 1: finished  final 201.0 @ 20000" in s
-        for s in status_lines
-    )
+    assert any("Hopper-v4 beta_ad seed 1: finished  final 201.0 @ 20000" in s for s in status_lines)
     assert "task" in out and "variant" in out and "skip" in out
     assert "4 runs: 4 finished (1 skipped as already ended)" in out
     summary = json.loads((exp / "logs" / "sweep_summary.json").read_text())
@@ -267,9 +250,7 @@ def test_runs_logs_skip_and_resume(tmp_path: Path, stub_env: dict[str, str]) -> 
     again = run_all([*GRID, "--logdir", str(exp)], stub_env, tmp_path)
     assert again.returncode == 0
     assert "4 already ended (skipped), 0 to resume, 0 new" in again.stdout
-    assert [
-        len(calls(exp / "Hopper-v4" / "beta_omt" / f"seed_{s}")) for s in (0, 1)
-    ] == [1, 1]
+    assert [len(calls(exp / "Hopper-v4" / "beta_omt" / f"seed_{s}")) for s in (0, 1)] == [1, 1]
 
 
 def test_failure_exits_nonzero_after_the_others_and_diverged_is_recorded(
@@ -292,9 +273,7 @@ def test_failure_exits_nonzero_after_the_others_and_diverged_is_recorded(
     assert "beta_ad seed 0: failed" in lines[0] and "crashed (exit 1)" in lines[0]
     assert "Hopper-v4_beta_ad_seed0.log" in lines[0]
     assert "beta_omt seed 0: diverged" in proc.stdout
-    assert (
-        "beta_ad seed 1: failed" in proc.stdout and "bad input (exit 2)" in proc.stdout
-    )
+    assert "beta_ad seed 1: failed" in proc.stdout and "bad input (exit 2)" in proc.stdout
     assert "4 runs: 1 diverged, 2 failed, 1 finished" in proc.stdout
     assert "2 run(s) failed" in proc.stderr
     log = (exp / "logs" / "Hopper-v4_beta_ad_seed0.log").read_text()
@@ -317,9 +296,7 @@ def test_failure_exits_nonzero_after_the_others_and_diverged_is_recorded(
     assert "4 runs: 1 diverged, 3 finished" in proc.stdout
 
 
-def test_only_diverged_is_not_a_failure(
-    tmp_path: Path, stub_env: dict[str, str]
-) -> None:
+def test_only_diverged_is_not_a_failure(tmp_path: Path, stub_env: dict[str, str]) -> None:
     stub_env["STUB_BEHAVIOUR"] = json.dumps({"Ant-v4/beta_omt-no_clip/0": "diverge"})
     proc = run_all(
         ["--ablation", "--seeds", "0", "--logdir", str(tmp_path / "e")],
@@ -328,9 +305,7 @@ def test_only_diverged_is_not_a_failure(
     )
     assert proc.returncode == 0, proc.stdout + proc.stderr
     result = json.loads(
-        (
-            tmp_path / "e" / "Ant-v4" / "beta_omt-no_clip" / "seed_0" / "result.json"
-        ).read_text()
+        (tmp_path / "e" / "Ant-v4" / "beta_omt-no_clip" / "seed_0" / "result.json").read_text()
     )
     assert result["status"] == "diverged"
     assert "4 runs: 1 diverged, 3 finished" in proc.stdout
@@ -391,9 +366,7 @@ def test_ray_local_two_runs(tmp_path: Path, stub_env: dict[str, str]) -> None:
     ad = exp / "Hopper-v4" / "beta_ad" / "seed_0"
     assert json.loads((ad / "result.json").read_text())["status"] == "finished"
     assert calls(ad)[0][calls(ad)[0].index("--threads") + 1] == "1"
-    omt = json.loads(
-        (exp / "Hopper-v4" / "beta_omt" / "seed_0" / "result.json").read_text()
-    )
+    omt = json.loads((exp / "Hopper-v4" / "beta_omt" / "seed_0" / "result.json").read_text())
     assert omt["status"] == "diverged"
     log = (exp / "logs" / "Hopper-v4_beta_ad_seed0.log").read_text()
     assert "(ray)" in log and "stub trainer Hopper-v4/beta_ad/0" in log
