@@ -57,6 +57,7 @@ class Config:
     checkpoint_buffer: bool = True
     progress_bar: bool = False
     check_finite: bool = True
+    fast: bool = False
 
     @property
     def variant(self) -> str:
@@ -132,6 +133,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     a("--progress-bar", action="store_true", help="show Tianshou's tqdm bars")
     a("--no-check-finite", dest="check_finite", action="store_false", help="skip NaN checks")
+    a("--fast", action="store_true", help="leaner SAC update (FastSAC), same arithmetic; README")
     return p
 
 

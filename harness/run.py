@@ -36,7 +36,7 @@ from distributions.registry import DistOptions, get_family
 from harness import checkpoint as ckpt
 from harness.config import Config, UsageError
 from harness.envs import EnvBundle, make_envs
-from harness.fast_sac import IncrementalNullCheckMixin
+from harness.fast_sac import FastSAC, IncrementalNullCheckMixin
 from harness.io import ProgressCSV, check_writable, read_json, write_json
 from harness.policy import DistributionActor, FamilySACPolicy, NonFiniteParameterError
 from harness.seeding import rng_state, seed_everything, set_rng_state
@@ -107,7 +107,7 @@ def _critic(obs_dim: int, act_dim: int, hidden: list[int], device: torch.device)
 
 
 def build_algorithm(cfg: Config, envs: EnvBundle, device: torch.device) -> SAC:
-    """Tianshou SAC with the chosen family (Table 3 hyperparameters)."""
+    """Tianshou SAC (``FastSAC`` with ``--fast``) with the chosen family (Table 3 values)."""
     family = get_family(cfg.dist)
     obs_dim = int(math.prod(envs.observation_space.shape))
     act_dim = int(math.prod(envs.action_space.shape))
@@ -126,7 +126,8 @@ def build_algorithm(cfg: Config, envs: EnvBundle, device: torch.device) -> SAC:
         target = -float(act_dim) if cfg.target_entropy is None else cfg.target_entropy
         alpha = AutoAlpha(target, math.log(cfg.alpha), AdamOptimizerFactory(lr=cfg.alpha_lr))
         alpha.to(device)
-    return SAC(
+    algorithm_cls = FastSAC if cfg.fast else SAC
+    return algorithm_cls(
         policy=policy,
         policy_optim=AdamOptimizerFactory(lr=cfg.actor_lr),
         critic=_critic(obs_dim, act_dim, cfg.hidden_sizes, device),
