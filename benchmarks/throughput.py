@@ -137,14 +137,13 @@ def build_stock(s: Settings, envs: Any, device: Any) -> Any:
     """Tianshou's own SAC: ``SACPolicy`` with ``ContinuousActorProbabilistic``."""
     from tianshou.algorithm import SAC
     from tianshou.algorithm.modelfree.sac import SACPolicy
-    from tianshou.algorithm.optim import AdamOptimizerFactory
     from tianshou.utils.net.common import Net
     from tianshou.utils.net.continuous import ContinuousActorProbabilistic
 
     from harness.config import Config
-    from harness.run import _critic
+    from harness.run import make_sac
 
-    cfg = Config()
+    cfg = Config(hidden_sizes=list(s.hidden_sizes))
     obs_dim = int(math.prod(envs.observation_space.shape))
     act_dim = int(math.prod(envs.action_space.shape))
     net = Net(state_shape=obs_dim, hidden_sizes=s.hidden_sizes)
@@ -156,18 +155,7 @@ def build_stock(s: Settings, envs: Any, device: Any) -> Any:
         action_space=envs.action_space,
         observation_space=envs.observation_space,
     )
-    return SAC(
-        policy=policy,
-        policy_optim=AdamOptimizerFactory(lr=cfg.actor_lr),
-        critic=_critic(obs_dim, act_dim, s.hidden_sizes, device),
-        critic_optim=AdamOptimizerFactory(lr=cfg.critic_lr),
-        critic2=_critic(obs_dim, act_dim, s.hidden_sizes, device),
-        critic2_optim=AdamOptimizerFactory(lr=cfg.critic_lr),
-        tau=cfg.tau,
-        gamma=cfg.gamma,
-        alpha=cfg.alpha,
-        n_step_return_horizon=1,
-    )
+    return make_sac(SAC, policy, cfg, obs_dim, act_dim, device, cfg.alpha)
 
 
 def config_for(v: Variant, s: Settings) -> Any:

@@ -270,14 +270,7 @@ def _series_dlog(a: torch.Tensor, x: torch.Tensor, ell: torch.Tensor) -> torch.T
         offset += SERIES_BLOCK
         todo = c_o * s_o > REL_TOL * dans.abs()
         more = offset < MAX_TERMS and bool(todo.any())
-        res = -(dans + ans * ell) / a
-        if rows is None and not more:
-            return res
-        if rows is None:
-            out = res
-            rows = torch.arange(a.shape[0], device=a.device)
-        else:
-            out[rows] = res
+        out, rows = _store_rows(out, rows, -(dans + ans * ell) / a)
         if not more:
             return out
         i = todo.nonzero().squeeze(1)
@@ -322,17 +315,21 @@ def _fraction_dlog(a: torch.Tensor, x: torch.Tensor, ell: torch.Tensor) -> torch
         res = r[0]
         todo = (res - r[1]).abs() > REL_TOL * res.abs()
         more = offset < MAX_TERMS and bool(todo.any())
-        if rows is None and not more:
-            return res
-        if rows is None:
-            out = res
-            rows = torch.arange(a.shape[0], device=a.device)
-        else:
-            out[rows] = res
+        out, rows = _store_rows(out, rows, res)
         if not more:
             return out
         i = todo.nonzero().squeeze(1)
         ad, z0, ell, rows, st = ad[i], z0[i], ell[i], rows[i], st[..., i]
+
+
+def _store_rows(
+    out: torch.Tensor | None, rows: torch.Tensor | None, res: torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Write the results of the rows still iterating (``rows``; None: all) into ``out``."""
+    if rows is None:
+        return res, torch.arange(res.shape[0], device=res.device)
+    out[rows] = res  # type: ignore[index]
+    return out, rows  # type: ignore[return-value]
 
 
 def _cmatmul(x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:

@@ -508,22 +508,9 @@ class IncrementalNullCheckMixin:
 
 
 def build_sac(cfg: Any, envs: Any, device: torch.device, fast: bool) -> SAC:
-    """``harness.run.build_algorithm`` returning :class:`FastSAC` when ``fast`` (else ``SAC``).
-
-    Once ``Config`` has the ``fast`` field this is ``build_algorithm(replace(cfg, fast=fast))``;
-    before that integration it substitutes the class ``build_algorithm`` instantiates.
-    """
+    """``harness.run.build_algorithm`` with ``cfg.fast`` set to ``fast`` (FastSAC or SAC)."""
     import dataclasses
 
     from harness import run
 
-    if "fast" in {f.name for f in dataclasses.fields(cfg)}:
-        return run.build_algorithm(dataclasses.replace(cfg, fast=fast), envs, device)
-    if not fast:
-        return run.build_algorithm(cfg, envs, device)
-    original = run.SAC
-    run.SAC = FastSAC  # type: ignore[misc]
-    try:
-        return run.build_algorithm(cfg, envs, device)
-    finally:
-        run.SAC = original  # type: ignore[misc]
+    return run.build_algorithm(dataclasses.replace(cfg, fast=fast), envs, device)

@@ -126,7 +126,19 @@ def build_algorithm(cfg: Config, envs: EnvBundle, device: torch.device) -> SAC:
         target = -float(act_dim) if cfg.target_entropy is None else cfg.target_entropy
         alpha = AutoAlpha(target, math.log(cfg.alpha), AdamOptimizerFactory(lr=cfg.alpha_lr))
         alpha.to(device)
-    algorithm_cls = FastSAC if cfg.fast else SAC
+    return make_sac(FastSAC if cfg.fast else SAC, policy, cfg, obs_dim, act_dim, device, alpha)
+
+
+def make_sac(
+    algorithm_cls: type[SAC],
+    policy: Any,
+    cfg: Config,
+    obs_dim: int,
+    act_dim: int,
+    device: torch.device,
+    alpha: float | AutoAlpha,
+) -> SAC:
+    """Tianshou SAC around ``policy``: twin critics, Adam, tau, gamma, 1-step TD (Table 3)."""
     return algorithm_cls(
         policy=policy,
         policy_optim=AdamOptimizerFactory(lr=cfg.actor_lr),
