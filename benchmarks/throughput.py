@@ -88,10 +88,11 @@ class Variant:
     ablation: tuple[str, ...] = ()
     fast_algo: bool = False
     fast_trainer: bool = False
+    ad_backend: str = "tfp"
 
 
 def parse_variant(spec: str, default_fast: bool) -> Variant:
-    """``stock`` or ``DIST[+ABLATION...][:plain|:fastalgo|:fastcheck|:fast]``."""
+    """``stock`` or ``DIST[@AD_BACKEND][+ABLATION...][:plain|:fastalgo|:fastcheck|:fast]``."""
     if spec == "stock":
         return Variant("stock", stock=True)
     base, _, mode = spec.partition(":")
@@ -99,7 +100,12 @@ def parse_variant(spec: str, default_fast: bool) -> Variant:
     if mode not in MODES:
         raise SystemExit(f"throughput.py: bad variant {spec!r} (suffixes: {', '.join(MODES)})")
     dist, *ablation = base.split("+")
+    dist, _, backend = dist.partition("@")
+    from distributions.beta import AD_BACKENDS
     from distributions.registry import FAMILIES
+
+    if backend and backend not in AD_BACKENDS:
+        raise SystemExit(f"throughput.py: unknown AD backend {backend!r}; choose {AD_BACKENDS}")
 
     if dist not in FAMILIES:
         raise SystemExit(f"throughput.py: unknown dist {dist!r}; choose from {sorted(FAMILIES)}")
@@ -110,6 +116,7 @@ def parse_variant(spec: str, default_fast: bool) -> Variant:
         ablation=tuple(sorted(ablation)),
         fast_algo=fast_algo,
         fast_trainer=fast_trainer,
+        ad_backend=backend or "tfp",
     )
 
 
@@ -173,6 +180,7 @@ def config_for(v: Variant, s: Settings) -> Any:
         start_steps=s.warmup,
         threads=s.threads,
         device="cpu",
+        ad_backend=v.ad_backend,
     )
 
 
