@@ -361,12 +361,11 @@ class Run:
         else:
             row["alpha"] = self.algo.alpha.value
         self.progress.append(row)
-        speed = (
-            (trainer._env_step - self.cfg.start_steps) / self.train_time if self.train_time else 0
-        )
+        trained = trainer._env_step - self.cfg.start_steps
+        speed = f"{trained / self.train_time:6.1f} steps/s" if self.train_time else "warm-up done"
         print(
             f"env_step {trainer._env_step:>8d} | test return {t['mean']:9.2f} +- {t['std']:7.2f} "
-            f"| length {row['test_length_mean']:6.1f} | {speed:6.1f} steps/s",
+            f"| length {row['test_length_mean']:6.1f} | {speed}",
             flush=True,
         )
 
