@@ -41,12 +41,3 @@ def beta_concentration(raw: torch.Tensor, ablation: Iterable[str] = ()) -> torch
 def gaussian_scale(raw_log_std: torch.Tensor) -> torch.Tensor:
     """Standard deviation exp(clip(log_std, -20, 2)) (Table 3)."""
     return raw_log_std.clamp(*LOG_CLIP).exp()
-
-
-def concentration_range(ablation: Iterable[str] = ()) -> tuple[float, float]:
-    """Closed range of concentrations the head can output (inf for no_clip)."""
-    lo, hi = torch.tensor(LOG_CLIP[0]), torch.tensor(LOG_CLIP[1])
-    if "no_clip" in set(ablation):
-        lo, hi = torch.tensor(-float("inf")), torch.tensor(float("inf"))
-    ends = beta_concentration(torch.stack([lo, hi]), set(ablation) - {"no_clip"} | {"no_clip"})
-    return float(ends[0]), float(ends[1])

@@ -34,13 +34,25 @@ class CheckpointError(RuntimeError):
     """A checkpoint is missing, unreadable or does not match the requested run."""
 
 
-def _torch_save_atomic(path: str, obj: Any) -> None:
+def _torch_save_atomic(path: str, obj: Any, fault_hook: bool = False) -> None:
+    """``torch.save`` to ``path`` atomically; ``fault_hook`` enables the crash-test hook."""
+
     def write(fh: Any) -> None:
         buf = io.BytesIO()
         torch.save(obj, buf)
-        fh.write(buf.getbuffer())
+        data = buf.getvalue()
+        if fault_hook:
+            _maybe_die_midway(fh, data)
+        fh.write(data)
 
     atomic_write(path, write)
+
+
+def remove_partial_writes(run_dir: str) -> None:
+    """Delete temporary files of writes killed mid-way (run directory and buffer chunks)."""
+    for pattern in (".tmp-*", os.path.join(BUFFER_DIR, ".tmp-*")):
+        for path in glob.glob(os.path.join(run_dir, pattern)):
+            os.unlink(path)
 
 
 def _chunk_path(run_dir: str, k: int) -> str:
@@ -67,8 +79,14 @@ class BufferChunks:
         self.n_chunks += 1
         self.saved_total = total_added
 
-    def state(self) -> dict[str, int]:
-        return {"n_chunks": self.n_chunks, "saved_total": self.saved_total}
+    def state(self, buffer: ReplayBuffer) -> dict[str, int]:
+        """What a checkpoint records: chunk count and the buffer position they rebuild."""
+        return {
+            "n_chunks": self.n_chunks,
+            "saved_total": self.saved_total,
+            "insertion_idx": buffer._insertion_idx,
+            "size": len(buffer),
+        }
 
     def restore(self, state: dict[str, int], buffer: ReplayBuffer) -> None:
         """Refill ``buffer`` from the chunks a checkpoint references; drop later ones."""
@@ -80,6 +98,12 @@ class BufferChunks:
             chunk._size = len(batch)
             buffer.update(chunk)
         self.discard_unreferenced()
+        if (buffer._insertion_idx, len(buffer)) != (state["insertion_idx"], state["size"]):
+            raise CheckpointError(
+                f"buffer chunks in {self.run_dir} rebuild {len(buffer)} transitions at index "
+                f"{buffer._insertion_idx}; the checkpoint recorded {state['size']} at "
+                f"{state['insertion_idx']}"
+            )
 
     def discard_unreferenced(self) -> None:
         """Delete chunks written after the checkpoint in force (crash mid-checkpoint)."""
@@ -108,15 +132,7 @@ def _maybe_die_midway(fh: Any, data: bytes) -> None:
 def save_checkpoint(run_dir: str, state: dict[str, Any]) -> None:
     """Atomically write ``checkpoint.pt``."""
     state = {**state, "format_version": FORMAT_VERSION}
-
-    def write(fh: Any) -> None:
-        buf = io.BytesIO()
-        torch.save(state, buf)
-        data = buf.getvalue()
-        _maybe_die_midway(fh, data)
-        fh.write(data)
-
-    atomic_write(os.path.join(run_dir, CHECKPOINT), write)
+    _torch_save_atomic(os.path.join(run_dir, CHECKPOINT), state, fault_hook=True)
 
 
 def load_checkpoint(run_dir: str) -> dict[str, Any]:

@@ -11,7 +11,6 @@ from collections.abc import Sequence
 from typing import Any, cast
 
 import gymnasium as gym
-import numpy as np
 import torch
 from tianshou.algorithm.modelfree.sac import SACPolicy
 from tianshou.data import Batch
@@ -113,8 +112,3 @@ class FamilySACPolicy(SACPolicy):
         shown = Independent(base.base, 1) if isinstance(base, TanhNormal) else dist
         result = Batch(logits=(raw1, raw2), act=act, state=hidden, dist=shown, log_prob=log_prob)
         return cast(DistLogProbBatchProtocol, result)
-
-
-def count_parameters(module: nn.Module) -> int:
-    """Number of trainable parameters of a module."""
-    return int(np.sum([p.numel() for p in module.parameters() if p.requires_grad]))

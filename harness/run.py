@@ -292,9 +292,7 @@ class Run:
                 "wall": self.wall_offset + time.time() - self.t0,
             },
             "buffer": {
-                "chunks": self.chunks.state() if self.cfg.checkpoint_buffer else None,
-                "insertion_idx": self.buffer._insertion_idx,
-                "size": self.buffer._size,
+                "chunks": self.chunks.state(self.buffer) if self.cfg.checkpoint_buffer else None
             },
             "last_test": self.last_test,
             "refill_steps": self.refill_steps,
@@ -430,9 +428,8 @@ class Run:
         self.train_collector.reset()
         self.train_collector.collect(n_step=cfg.start_steps, random=True)
         trainer.start(cfg.start_steps, 0, 0, None)
-        t = time.time()
         test = trainer.initial_test()
-        self.test_time += time.time() - t
+        self.test_time += trainer.eval_time
         self.record(trainer, test, None)
         self.save_checkpoint(trainer)
         return trainer
@@ -552,9 +549,7 @@ def execute(cfg: Config) -> int:
     if cfg.overwrite and os.path.isdir(cfg.run_dir):
         shutil.rmtree(cfg.run_dir)
     os.makedirs(cfg.run_dir, exist_ok=True)
-    for name in os.listdir(cfg.run_dir):  # temp files of a write killed mid-way
-        if name.startswith(".tmp-"):
-            os.unlink(os.path.join(cfg.run_dir, name))
+    ckpt.remove_partial_writes(cfg.run_dir)
     if state is None:
         remove_stale_outputs(cfg.run_dir)
     run = Run(cfg)

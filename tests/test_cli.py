@@ -65,17 +65,19 @@ def test_same_seed_gives_identical_progress(smoke_root: Path, tmp_path: Path, di
     assert without_time(first) == without_time(second)
 
 
-def test_other_variants_do_not_import_tensorflow() -> None:
-    code = (
-        "import sys, mujoco_sac; from harness.run import Run; from harness.config import Config;"
-        "import distributions.registry as r;"
-        "assert 'tensorflow' not in sys.modules, 'tensorflow imported'"
-    )
+def test_other_variants_do_not_import_tensorflow(tmp_path: Path) -> None:
+    """A whole beta_omt run (TensorBoard writer included) never imports TensorFlow."""
     import subprocess
     import sys
 
-    proc = subprocess.run([sys.executable, "-c", code], cwd=Path(__file__).parent.parent)
-    assert proc.returncode == 0
+    args = [*TINY, "--dist", "beta_omt", "--logdir", str(tmp_path)]
+    code = (
+        "import sys, mujoco_sac; rc = mujoco_sac.main(sys.argv[1:]);"
+        "assert rc == 0, rc; assert 'tensorflow' not in sys.modules, 'tensorflow imported'"
+    )
+    root = Path(__file__).parent.parent
+    proc = subprocess.run([sys.executable, "-c", code, *args], cwd=root, capture_output=True)
+    assert proc.returncode == 0, proc.stderr[-2000:]
 
 
 BAD_INPUT = [
