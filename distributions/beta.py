@@ -19,6 +19,7 @@ from __future__ import annotations
 
 from typing import Any
 
+import numpy as np
 import torch
 from torch.distributions import Beta, constraints
 
@@ -52,11 +53,52 @@ class BetaOMT(Beta):
         return clamp_sample(super().rsample(sample_shape))
 
 
+def _mask_numpy(
+    z: torch.Tensor, da: torch.Tensor, db: torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor, bool]:
+    """CPU: zero the clamped entries in place through NumPy views (microseconds, not torch ops)."""
+    zn, dan, dbn = z.numpy(), da.numpy(), db.numpy()
+    inside = (zn >= SAMPLE_EPS) & (zn <= 1.0 - SAMPLE_EPS)
+    if not inside.all():
+        dan[~inside] = 0.0
+        dbn[~inside] = 0.0
+    return da, db, bool(np.isfinite(dan).all() and np.isfinite(dbn).all())
+
+
+def _mask_torch(
+    z: torch.Tensor, da: torch.Tensor, db: torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor, bool]:
+    """Any device: the same with torch ops (new tensors)."""
+    inside = (z >= SAMPLE_EPS) & (z <= 1.0 - SAMPLE_EPS)
+    da = torch.where(inside, da, torch.zeros_like(da))
+    db = torch.where(inside, db, torch.zeros_like(db))
+    return da, db, bool(torch.isfinite(da).all() & torch.isfinite(db).all())
+
+
+def zero_clamped_and_check(
+    a: torch.Tensor, b: torch.Tensor, z: torch.Tensor, da: torch.Tensor, db: torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Zero dz/da, dz/db where z is outside [eps, 1 - eps] (clamped, Table 3); raise on NaN/inf.
+
+    On the CPU ``da`` and ``db`` are modified in place (the samplers return fresh tensors).
+    """
+    mask = _mask_numpy if z.device.type == "cpu" else _mask_torch
+    da, db, finite = mask(z, da, db)
+    if not finite:
+        bad = (~torch.isfinite(da)) | (~torch.isfinite(db))
+        i = int(bad.flatten().nonzero()[0])
+        raise NonFiniteGradientError(
+            f"non-finite Beta-AD derivative at alpha={a.flatten()[i].item():.6g}, "
+            f"beta={b.flatten()[i].item():.6g}, z={z.flatten()[i].item():.6g}"
+        )
+    return da, db
+
+
 class _BridgeSample(torch.autograd.Function):
     """z ~ Beta(a, b) with externally computed per-element derivatives dz/da, dz/db.
 
-    ``sampler(a, b, need_grad)`` returns ``(z, dz_da, dz_db)`` with the shape of ``a``
-    (derivatives ``None`` when ``need_grad`` is false). Backward multiplies the incoming
+    ``sampler(a, b, need_grad)`` returns fresh tensors ``(z, dz_da, dz_db)`` with the shape of
+    ``a`` (derivatives ``None`` when ``need_grad`` is false). Backward multiplies the incoming
     gradient by the saved derivatives (the implicit reparameterization chain rule, Eq. (9)).
     """
 
@@ -65,16 +107,7 @@ class _BridgeSample(torch.autograd.Function):
         need_grad = ctx.needs_input_grad[0] or ctx.needs_input_grad[1]
         z, da, db = sampler(a.detach(), b.detach(), need_grad)
         if need_grad:
-            inside = (z >= SAMPLE_EPS) & (z <= 1.0 - SAMPLE_EPS)
-            da = torch.where(inside, da, torch.zeros_like(da))
-            db = torch.where(inside, db, torch.zeros_like(db))
-            if not bool(torch.isfinite(da).all() & torch.isfinite(db).all()):
-                bad = (~torch.isfinite(da)) | (~torch.isfinite(db))
-                i = int(bad.flatten().nonzero()[0])
-                raise NonFiniteGradientError(
-                    f"non-finite Beta-AD derivative at alpha={a.flatten()[i].item():.6g}, "
-                    f"beta={b.flatten()[i].item():.6g}, z={z.flatten()[i].item():.6g}"
-                )
+            da, db = zero_clamped_and_check(a, b, z, da, db)
             ctx.save_for_backward(da, db)
         return z
 

@@ -8,18 +8,25 @@ gradient of each gamma draw w.r.t. its concentration is TensorFlow's ``RandomGam
 per-element derivative dz_i/da_i, dz_i/db_i. This is the paper's reference implementation of
 SAC-Beta-AD (TensorFlow + TFP, paper Sec. 4.3).
 
-Speed (the whole sample + gradient is one TF graph call):
+Speed. One call is one run of a TF1 graph by a ``tf.compat.v1.Session`` (the cheapest way
+into TF's runtime: an identity graph costs 0.08 ms here, a ``tf.function`` call 0.3 ms):
 
-* the graph is ``tfd.Beta(a, b).sample(seed)`` under a ``GradientTape`` inside one
-  ``tf.function`` over a stacked ``[2, n]`` float32 input; its result is one stacked
-  ``[3, n]`` tensor (z, dz/da, dz/db), so there is one conversion each way;
-* it is called through the concrete function's flat-call entry point, skipping
-  ``tf.function``'s per-call argument binding (a public-API fallback is kept);
-* TensorFlow is imported lazily, on the first Beta-AD sample, GPUs are hidden from it and its
-  thread pools are bounded by ``torch.get_num_threads()`` before its first op.
+* the executor is TF's single-threaded one and runs in the caller's thread
+  (``inter_op_parallelism_threads=-1``): no hand-off to a thread pool and back;
+* feeds and fetches are NumPy arrays (a stacked ``[2, n]`` float32 input, a stacked
+  ``[3, n]`` output z, dz/da, dz/db): no eager tensors, one conversion each way;
+* each sample size has its own graph with TFP's nested ``tf.function`` layers flattened
+  (:func:`_inlined_beta_graph`), checked bit for bit against TFP's own graph before use;
+* the sample-only graph (``torch.no_grad``: target and environment-step samples) skips the
+  derivatives;
+* TensorFlow is imported lazily, on the first Beta-AD sample; GPUs are hidden from it and its
+  intra-op pool is bounded by ``torch.get_num_threads()``.
 
-No XLA: under ``jit_compile`` TFP switches to its XLA-friendly sampler with XLA's RNG (other
-samples, slower here).
+What remains is TF's own work -- the rejection sampler and ``RandomGammaGrad`` (0.19 ms per
+2048 draws) -- and the cost of entering TF's runtime with cold caches: after the torch work of
+an SAC update even the identity graph takes ~0.3 ms (L2 evictions; the same happens to a tiny
+NumPy call, 2 -> 30 us). No XLA: under ``jit_compile`` TFP switches to XLA's RNG (other
+samples) and it was slower here.
 
 Randomness is stateless: each call draws a fresh int32 seed pair from torch's global
 generator, so ``torch.manual_seed`` alone makes the TF samples reproducible. The sample-only
@@ -41,6 +48,7 @@ not faster here). Both paths use ``RandomGammaGrad`` for the gradient. The diagn
 from __future__ import annotations
 
 import os
+import warnings
 from typing import Any
 
 import numpy as np
@@ -78,36 +86,134 @@ def _tfp_modules() -> tuple[Any, Any, Any]:
     return tfp.distributions, gamma_lib, samplers
 
 
-def _flat_caller(fn: Any) -> Any:
-    """Fastest way to call a traced ``tf.function`` on flat eager tensors."""
-    concrete = fn.get_concrete_function()
-    captured = list(concrete.captured_inputs)
-    atomic = getattr(concrete, "_inference_function", None)
-    if atomic is None or not hasattr(atomic, "call_flat"):  # other TF versions
-        return lambda *args: [concrete(*args)]
-    return lambda *args: atomic.call_flat(*args, *captured)
+def _tfp_beta_graph(tf: Any, ab: Any, seed: Any) -> tuple[Any, Any]:
+    """``z = tfd.Beta(a, b).sample(seed)`` and ``tf.gradients``: TFP's public API, as built."""
+    tfd, _, _ = _tfp_modules()
+    a, b = ab[0], ab[1]
+    z = tfd.Beta(a, b).sample(seed=seed)
+    return z, tf.stack([z, *tf.gradients(z, [a, b])])
+
+
+def _inlined_beta_graph(tf: Any, ab: Any, seed: Any) -> tuple[Any, Any]:
+    """The same graph with TFP's function-call layers flattened (TFP 0.25, eager semantics).
+
+    ``tfd.Beta.sample`` reaches the rejection sampler through two nested ``tf.function``
+    calls per gamma (``_random_gamma_no_gradient`` and the implementation-selecting stub),
+    which the executor runs as separate function invocations. This builds, op for op, what
+    they contain: ``Beta._sample_n`` (seed split with salt "beta", log-space gammas of shape
+    [1, n], ``sigmoid(log g1 - log g2)``), ``random_gamma_with_runtime`` and
+    ``_random_gamma_no_gradient`` (their ``sanitize_seed`` calls), the default runtime
+    ``_random_gamma_rejection``, and the gradient of ``_random_gamma_bwd`` with
+    ``_compute_partials(log_space=True)``: ``sum_0(dlg * RandomGammaGrad(a, e^lg) / e^lg)``.
+    :class:`_SessionBridge` checks it against :func:`_tfp_beta_graph` bit for bit before use.
+    """
+    _, gamma_lib, samplers = _tfp_modules()
+    n = ab.shape[1]
+
+    def log_gamma(conc: Any, gamma_seed: Any) -> Any:
+        gamma_seed = samplers.sanitize_seed(samplers.sanitize_seed(gamma_seed, salt="random_gamma"))
+
+        @tf.custom_gradient
+        def draw(c: Any) -> Any:
+            lg = gamma_lib._random_gamma_rejection([1, n], c, None, None, gamma_seed, True)
+
+            def grad(dlg: Any) -> Any:
+                g = tf.math.exp(lg)
+                return tf.reduce_sum(dlg * (tf.raw_ops.RandomGammaGrad(alpha=c, sample=g) / g), [0])
+
+            return lg, grad
+
+        return draw(conc)
+
+    a, b = ab[0], ab[1]
+    seed1, seed2 = samplers.split_seed(seed, salt="beta")
+    z = tf.reshape(tf.math.sigmoid(log_gamma(a, seed1) - log_gamma(b, seed2)), [n])
+    return z, tf.stack([z, *tf.gradients(z, [a, b])])
+
+
+MAX_STATIC_SIZES = 32
+"""Distinct sample sizes that get their own graph (beyond: TFP's graph with a dynamic shape)."""
+
+
+class _SessionBridge:
+    """TFP's Beta sample (and its gradients) as TF1 graphs run by one ``tf.compat.v1.Session``.
+
+    * TF's single-threaded executor runs every op in the caller's thread
+      (``inter_op_parallelism_threads=-1``): no hand-off to a TF thread pool and back, which
+      was most of the cost of a small call (1x3 sample: 0.44 ms with a ``tf.function``,
+      0.15 ms here).
+    * Feeds and fetches are NumPy arrays: no eager tensors are built.
+    * Each flattened size ``n`` gets its own graph ("compiled once per shape") built by
+      :func:`_inlined_beta_graph`, provided that on the first use it reproduced TFP's own graph
+      (:func:`_tfp_beta_graph`) bit for bit on two seeds; otherwise, and beyond
+      :data:`MAX_STATIC_SIZES` sizes, TFP's own graph (with a dynamic size) is used.
+    * Grappler's implementation selector is off, as for the eager paths (module docstring).
+    """
+
+    def __init__(self, tf: Any, max_static_sizes: int = MAX_STATIC_SIZES) -> None:
+        from tensorflow.core.protobuf import rewriter_config_pb2
+
+        self._tf = tf
+        self.max_static_sizes = max_static_sizes
+        self.graph = tf.Graph()
+        config = tf.compat.v1.ConfigProto(
+            intra_op_parallelism_threads=max(1, torch.get_num_threads()),
+            inter_op_parallelism_threads=-1,
+            device_count={"GPU": 0},
+        )
+        config.graph_options.rewrite_options.implementation_selector = (
+            rewriter_config_pb2.RewriterConfig.OFF
+        )
+        config.experimental.executor_type = "SINGLE_THREADED_EXECUTOR"
+        self.session = tf.compat.v1.Session(graph=self.graph, config=config)
+        self._callers: dict[int | None, tuple[Any, Any]] = {}
+        self.inlined = self._inlined_matches_tfp()
+
+    def _build(self, n: int | None, builder: Any) -> tuple[Any, Any]:
+        tf = self._tf
+        with self.graph.as_default(), tf.name_scope(f"beta_{builder.__name__}_{n or 'any'}"):
+            ab = tf.compat.v1.placeholder(tf.float32, [2, n], name="ab")
+            seed = tf.compat.v1.placeholder(tf.int32, [2], name="seed")
+            z, stacked = builder(tf, ab, seed)
+        make = self.session.make_callable
+        return make(z, [ab, seed]), make(stacked, [ab, seed])
+
+    def _inlined_matches_tfp(self, n: int = 64) -> bool:
+        """Whether :func:`_inlined_beta_graph` reproduces TFP's graph here (else: warn)."""
+        conc = (1 + np.exp(np.random.default_rng(0).uniform(-20, 2, (2, n)))).astype(np.float32)
+        ours, theirs = self._build(n, _inlined_beta_graph), self._build(n, _tfp_beta_graph)
+        for seed in (np.array([1, 2], np.int32), np.array([2**31 - 2, 77], np.int32)):
+            for mine, ref in zip(ours, theirs, strict=True):
+                if not np.array_equal(mine(conc, seed), ref(conc, seed)):
+                    warnings.warn(
+                        "TFP bridge: the flattened Beta graph differs from tfd.Beta.sample in "
+                        "this TFP version; using TFP's own graph (slower).",
+                        stacklevel=2,
+                    )
+                    return False
+        self._callers[n] = ours
+        return True
+
+    def callers(self, n: int) -> tuple[Any, Any]:
+        """``(sample, sample_and_grads)`` for ``n`` draws: ``(ab, seed) -> z | [z; da; db]``."""
+        if n in self._callers:
+            return self._callers[n]
+        if not self.inlined or len(self._callers) >= self.max_static_sizes:
+            if None not in self._callers:
+                self._callers[None] = self._build(None, _tfp_beta_graph)
+            return self._callers[None]
+        self._callers[n] = self._build(n, _inlined_beta_graph)
+        return self._callers[n]
 
 
 def _compiled() -> dict[str, Any]:
-    """Trace (once) the TF functions; return flat callers and the diagnostic function."""
+    """Build (once) the session callers and the diagnostic functions."""
     if "fns" in _STATE:
         return _STATE["fns"]
     tf = _configure_tf()
     tfd, gamma_lib, samplers = _tfp_modules()
     spec = [tf.TensorSpec([2, None], tf.float32), tf.TensorSpec([2], tf.int32)]
-
-    @tf.function(input_signature=spec, autograph=False)
-    def sample(ab: Any, seed: Any) -> Any:
-        return tfd.Beta(ab[0], ab[1]).sample(seed=seed)
-
-    @tf.function(input_signature=spec, autograph=False)
-    def sample_and_grads(ab: Any, seed: Any) -> Any:
-        a, b = ab[0], ab[1]
-        with tf.GradientTape() as tape:
-            tape.watch([a, b])
-            z = tfd.Beta(a, b).sample(seed=seed)
-        da, db = tape.gradient(z, [a, b])
-        return tf.stack([z, da, db])
+    bridge = _SessionBridge(tf)
 
     def with_gammas(ab: Any, seed: Any) -> dict[str, Any]:
         # Beta._sample_n of TFP 0.25, step by step, with the gamma draws and runtime ids.
@@ -134,8 +240,7 @@ def _compiled() -> dict[str, Any]:
         }
 
     _STATE["fns"] = {
-        "sample": _flat_caller(sample),
-        "sample_and_grads": _flat_caller(sample_and_grads),
+        "bridge": bridge,
         "with_gammas": tf.function(with_gammas, input_signature=spec, autograph=False),
         "with_gammas_eager": with_gammas,
     }
@@ -165,16 +270,16 @@ def sample_beta_with_grads(
     :returns: tensors with the shape, dtype and device of ``a`` (computed in float32 by TF).
     """
     fns = _compiled()
-    tf = _STATE["tf"]
     if seed is None:
         seed = draw_seed()
     shape, device = a.shape, a.device
-    args = (tf.constant(_stacked(a, b)), tf.constant(seed, tf.int32))
+    ab = _stacked(a, b)
+    sample, sample_and_grads = fns["bridge"].callers(ab.shape[1])
     if not need_grad:
-        (z,) = fns["sample"](*args)
-        return torch.from_numpy(z.numpy()).reshape(shape).to(device, a.dtype), None, None
-    (out,) = fns["sample_and_grads"](*args)
-    z, da, db = torch.from_numpy(out.numpy()).to(device, a.dtype).unbind(0)
+        z = sample(ab, np.asarray(seed, np.int32))
+        return torch.from_numpy(z).reshape(shape).to(device, a.dtype), None, None
+    out = sample_and_grads(ab, np.asarray(seed, np.int32))
+    z, da, db = torch.from_numpy(out).to(device, a.dtype).unbind(0)
     return z.reshape(shape), da.reshape(shape), db.reshape(shape)
 
 

@@ -205,7 +205,8 @@ class HarnessTrainer(IncrementalNullCheckMixin, OffPolicyTrainer):
     def _test_step(self, *args: Any, **kwargs: Any) -> Any:
         t = time.time()
         try:
-            return super()._test_step(*args, **kwargs)
+            with torch.no_grad():  # deterministic evaluation: nothing to differentiate
+                return super()._test_step(*args, **kwargs)
         finally:
             self.eval_time += time.time() - t
 

@@ -206,7 +206,8 @@ def test_incremental_null_check() -> None:
 
 
 def test_incremental_null_check_in_a_trainer(envs: EnvBundle) -> None:
-    """The mixin in front of OffPolicyTrainer trains, and raises on a NaN observation."""
+    """The mixin in front of OffPolicyTrainer trains, collects without autograd (the update
+    keeps it), and raises on a NaN observation."""
     from tianshou.trainer import OffPolicyTrainer, OffPolicyTrainerParams
 
     class Trainer(IncrementalNullCheckMixin, OffPolicyTrainer):
@@ -229,8 +230,18 @@ def test_incremental_null_check_in_a_trainer(envs: EnvBundle) -> None:
     )
     trainer = Trainer(algo, params)
     trainer.reset(reset_collectors=False)
+    grad_modes: dict[int, set[bool]] = {}
+    forward = algo.policy.forward
+
+    def spy(batch: Any, *args: Any, **kwargs: Any) -> Any:
+        grad_modes.setdefault(len(batch.obs), set()).add(torch.is_grad_enabled())
+        return forward(batch, *args, **kwargs)
+
+    algo.policy.forward = spy  # type: ignore[method-assign]
     stats = trainer.execute_epoch()
+    algo.policy.forward = forward  # type: ignore[method-assign]
     assert np.isfinite(stats.training_stat.critic1_loss)
+    assert grad_modes == {1: {False}, 32: {False, True}}  # env steps; target and actor
     assert trainer._null_checked
     original = collector.collect
 

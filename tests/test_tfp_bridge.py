@@ -30,6 +30,8 @@ from distributions.beta import (  # noqa: E402
     BetaAD,
     NonFiniteGradientError,
     _BridgeSample,
+    _mask_numpy,
+    _mask_torch,
 )
 
 SEEDS = [np.array(s, np.int32) for s in ([1, 2], [123, 456], [2**31 - 2, 7])]
@@ -153,8 +155,8 @@ def test_seed_comes_from_torch() -> None:
 
 
 def _fake_sampler(z: torch.Tensor, da: torch.Tensor, db: torch.Tensor):
-    def sampler(a: torch.Tensor, b: torch.Tensor, need_grad: bool):
-        return (z, da, db) if need_grad else (z, None, None)
+    def sampler(a: torch.Tensor, b: torch.Tensor, need_grad: bool):  # fresh tensors, as required
+        return (z.clone(), da.clone(), db.clone()) if need_grad else (z.clone(), None, None)
 
     return sampler
 
@@ -174,6 +176,40 @@ def test_non_finite_derivative_raises(bad: float) -> None:
     # Inputs that need no gradient: no derivative is requested, so nothing is checked.
     out = _BridgeSample.apply(a.detach(), b.detach(), _fake_sampler(z, da, db))
     assert torch.equal(out, z)
+
+
+def test_numpy_and_torch_masks_agree() -> None:
+    """The CPU (in-place NumPy) and any-device (torch) clamp masks give the same result."""
+    z = torch.tensor([0.0, 1e-9, SAMPLE_EPS, 0.5, 1 - SAMPLE_EPS, 1.0, float("nan")])
+    da = torch.tensor([1.0, float("nan"), 2.0, 3.0, 4.0, float("inf"), 5.0])
+    db = -da
+    ta, tb, tfinite = _mask_torch(z, da, db)
+    na, nb, nfinite = _mask_numpy(z, da.clone(), db.clone())
+    assert torch.equal(ta, na) and torch.equal(tb, nb) and tfinite == nfinite is True
+    assert ta.tolist() == [0.0, 0.0, 2.0, 3.0, 4.0, 0.0, 0.0]
+    bad = torch.tensor([1.0, 1.0, 1.0, float("nan"), 1.0, 1.0, 1.0])
+    assert _mask_torch(z, bad, db)[2] is _mask_numpy(z, bad.clone(), db.clone())[2] is False
+
+
+def test_session_bridge_graphs_agree() -> None:
+    """The flattened per-size graphs equal TFP's own dynamic-shape graph bit for bit."""
+    import tensorflow as tf
+
+    fast = tfp_bridge._compiled()["bridge"]
+    assert fast.inlined  # TFP 0.25: the self-check passed, so the flattened graphs are used
+    reference = tfp_bridge._SessionBridge(tf, max_static_sizes=0)  # TFP's graph for every size
+    for n in (1, 3, 768, 5000):
+        ab = np.stack([_conc(n, n), _conc(n, n + 1)])
+        assert fast.callers(n) is not reference.callers(n)
+        for seed in SEEDS:
+            for ours, theirs in zip(fast.callers(n), reference.callers(n), strict=True):
+                np.testing.assert_array_equal(ours(ab, seed), theirs(ab, seed))
+    capped = tfp_bridge._SessionBridge(tf, max_static_sizes=1)
+    assert capped.callers(7) is capped.callers(9)  # past the cap: the shared dynamic graph
+    ab = np.stack([_conc(9, 1), _conc(9, 2)])
+    np.testing.assert_array_equal(
+        capped.callers(9)[1](ab, SEEDS[0]), fast.callers(9)[1](ab, SEEDS[0])
+    )
 
 
 def test_clamped_samples_get_zero_gradient() -> None:
