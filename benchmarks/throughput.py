@@ -479,8 +479,28 @@ def run_sweep(variant: str, s: Settings, n: int, reps: int, log: Any = print) ->
 # ----------------------------------------------------------------------------- reporting
 
 
+def omt_reference(label: str) -> str:
+    """The beta_omt variant a variant is compared with: same mode suffix (``beta_ad@torch:fast``
+    -> ``beta_omt:fast``)."""
+    mode = label.partition(":")[2]
+    return f"beta_omt:{mode}" if mode else "beta_omt"
+
+
+def paired_ratio(single: list[dict[str, Any]], label: str, ref: str) -> float | None:
+    """Median over repetitions of steps/s(label) / steps/s(ref) within the same repetition.
+
+    Both ran back to back in every repetition, so a load change between repetitions cancels;
+    on a shared machine this is steadier than the ratio of the two medians.
+    """
+    by_rep: dict[Any, dict[str, float]] = {}
+    for r in single:
+        by_rep.setdefault(r["rep"], {})[r["variant"]] = r["steps_per_s"]
+    ratios = [v[label] / v[ref] for v in by_rep.values() if label in v and ref in v]
+    return statistics.median(ratios) if ratios else None
+
+
 def summarize(rows: list[dict[str, Any]], sweep_n: int) -> str:
-    """Markdown tables: medians per variant with ratios to stock, and the sweep."""
+    """Markdown tables: medians per variant with ratios to stock and beta_omt, and the sweep."""
     single = [r for r in rows if r["kind"] == "single"]
     labels = list(dict.fromkeys(r["variant"] for r in single))
     med = {
@@ -489,17 +509,20 @@ def summarize(rows: list[dict[str, Any]], sweep_n: int) -> str:
     }
     stock = med.get("stock")
     out = [
-        "| variant | steps/s (median) | min-max | x stock | update ms | rest ms "
-        "| eval s (median) | load1 (median) | n |",
-        "|---|---:|---:|---:|---:|---:|---:|---:|---:|",
+        "| variant | steps/s (median) | min-max | x stock | x beta_omt (paired) | update ms "
+        "| rest ms | eval s (median) | load1 (median) | n |",
+        "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
     ]
     for lab in labels:
         mine = [r for r in single if r["variant"] == lab]
         sps = [r["steps_per_s"] for r in mine]
         ratio = f"{med[lab] / stock:.2f}" if stock else "-"
+        ref = omt_reference(lab)
+        vs_omt = paired_ratio(single, lab, ref) if lab != ref and ref in med else None
         evals = [r["eval_s"] for r in mine if not math.isnan(r["eval_s"])]
         out.append(
             f"| {lab} | {med[lab]:.1f} | {min(sps):.1f}-{max(sps):.1f} | {ratio} "
+            f"| {'-' if vs_omt is None else f'{vs_omt:.2f}'} "
             f"| {statistics.median(r['update_ms'] for r in mine):.2f} "
             f"| {statistics.median(r['other_ms'] for r in mine):.2f} "
             f"| {statistics.median(evals) if evals else float('nan'):.2f} "
