@@ -181,18 +181,25 @@ class _SessionBridge:
     def _inlined_matches_tfp(self, n: int = 64) -> bool:
         """Whether :func:`_inlined_beta_graph` reproduces TFP's graph here (else: warn)."""
         conc = (1 + np.exp(np.random.default_rng(0).uniform(-20, 2, (2, n)))).astype(np.float32)
-        ours, theirs = self._build(n, _inlined_beta_graph), self._build(n, _tfp_beta_graph)
-        for seed in (np.array([1, 2], np.int32), np.array([2**31 - 2, 77], np.int32)):
-            for mine, ref in zip(ours, theirs, strict=True):
-                if not np.array_equal(mine(conc, seed), ref(conc, seed)):
-                    warnings.warn(
-                        "TFP bridge: the flattened Beta graph differs from tfd.Beta.sample in "
-                        "this TFP version; using TFP's own graph (slower).",
-                        stacklevel=2,
-                    )
-                    return False
-        self._callers[n] = ours
-        return True
+        theirs = self._build(n, _tfp_beta_graph)
+        try:  # TFP internals of another version may not even build
+            ours = self._build(n, _inlined_beta_graph)
+            same = all(
+                np.array_equal(mine(conc, seed), ref(conc, seed))
+                for seed in (np.array([1, 2], np.int32), np.array([2**31 - 2, 77], np.int32))
+                for mine, ref in zip(ours, theirs, strict=True)
+            )
+        except Exception:  # noqa: BLE001 -- any failure means: use TFP's own graph
+            same = False
+        if not same:
+            warnings.warn(
+                "TFP bridge: the flattened Beta graph does not reproduce tfd.Beta.sample in "
+                "this TFP version; using TFP's own graph (slower).",
+                stacklevel=2,
+            )
+        elif len(self._callers) < self.max_static_sizes:
+            self._callers[n] = ours
+        return same
 
     def callers(self, n: int) -> tuple[Any, Any]:
         """``(sample, sample_and_grads)`` for ``n`` draws: ``(ab, seed) -> z | [z; da; db]``."""

@@ -212,6 +212,29 @@ def test_session_bridge_graphs_agree() -> None:
     )
 
 
+def test_session_bridge_falls_back_to_tfps_graph(monkeypatch: pytest.MonkeyPatch) -> None:
+    """A flattened graph that fails to build, or draws other samples, is not used."""
+    import tensorflow as tf
+
+    def broken(tf_: object, ab: object, seed: object) -> tuple:
+        raise AttributeError("no _random_gamma_rejection in this TFP")
+
+    def different(tf_: object, ab: object, seed: object) -> tuple:
+        z, stacked = tfp_bridge._tfp_beta_graph(tf, ab, seed)
+        return z * 0.5, stacked
+
+    a, b = _conc(50, 5), _conc(50, 6)
+    zn, dan, _ = tfp_bridge.naive_sample_beta_with_grads(a, b, SEEDS[1])
+    for builder in (broken, different):
+        monkeypatch.setattr(tfp_bridge, "_inlined_beta_graph", builder)
+        with pytest.warns(UserWarning, match="using TFP's own graph"):
+            bridge = tfp_bridge._SessionBridge(tf)
+        assert not bridge.inlined
+        out = bridge.callers(50)[1](np.stack([a, b]), SEEDS[1])
+        np.testing.assert_array_equal(out[0], zn)
+        np.testing.assert_array_equal(out[1], dan)
+
+
 def test_clamped_samples_get_zero_gradient() -> None:
     a = torch.full((4,), 2.0, requires_grad=True)
     b = torch.full((4,), 3.0, requires_grad=True)
