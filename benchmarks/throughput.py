@@ -74,8 +74,9 @@ MODES = {
 }
 """Variant suffix -> (FastSAC?, incremental NaN check of new transitions in the trainer?).
 
-``plain`` is the harness before issue 6 (Tianshou's SAC, whole-buffer NaN rescan after every
-step), ``fast`` the harness with ``--fast``; the other two attribute the gain."""
+``plain`` is Tianshou's SAC with its whole-buffer NaN rescan after every step (the harness
+before issue 6, but with the harness's no-autograd collector, as every harness variant), ``fast``
+the harness with ``--fast``; the other two attribute the gain."""
 
 
 @dataclass(frozen=True)
@@ -296,6 +297,7 @@ def measure(
     from tianshou.utils.torch_utils import policy_within_training_step
 
     from harness.envs import make_envs
+    from harness.run import NoGradCollector
     from harness.seeding import seed_everything
 
     torch.set_num_threads(s.threads)
@@ -306,9 +308,10 @@ def measure(
     buffer = ReplayBuffer(s.buffer_size)
     buffer.update(warm)
     fill_buffer(buffer, s.buffer_fill)
-    train_collector = Collector(algo, envs.train, buffer)
+    collector_cls = Collector if v.stock else NoGradCollector  # the harness's own collector
+    train_collector = collector_cls(algo, envs.train, buffer)
     train_collector.reset(reset_buffer=False)
-    test_collector = Collector(algo, envs.test)
+    test_collector = collector_cls(algo, envs.test)
     params = OffPolicyTrainerParams(
         training_collector=train_collector,
         test_collector=None,

@@ -23,9 +23,9 @@ into TF's runtime: an identity graph costs 0.08 ms here, a ``tf.function`` call 
   intra-op pool is bounded by ``torch.get_num_threads()``.
 
 What remains is TF's own work -- the rejection sampler and ``RandomGammaGrad`` (0.19 ms per
-2048 draws) -- and the cost of entering TF's runtime with cold caches: after the torch work of
-an SAC update even the identity graph takes ~0.3 ms (L2 evictions; the same happens to a tiny
-NumPy call, 2 -> 30 us). No XLA: under ``jit_compile`` TFP switches to XLA's RNG (other
+2048 draws, traced) -- and the cost of entering TF's runtime with cold caches: after the torch
+work of an SAC update even the identity graph takes ~0.3 ms (L2 evictions; the same happens to
+a tiny NumPy call, 2 -> 30 us). No XLA: under ``jit_compile`` TFP switches to XLA's RNG (other
 samples) and it was slower here.
 
 Randomness is stateless: each call draws a fresh int32 seed pair from torch's global
@@ -38,10 +38,11 @@ and TF's C++ ``stateless_gamma`` kernel (id 2), which Grappler's implementation 
 in on CPU. The selector fails under an *eager* ``GradientTape`` ("function_optimizer failed"),
 so the plain eager-tape use of TFP (:func:`naive_sample_beta_with_grads`) always runs the
 default sampler, while a ``tf.function`` would run the CPU kernel -- different draws for the
-same seed. We switch the selector off (``implementation_selector: False``, a process-wide
-Grappler option), so the bridge runs the default sampler too: it returns *exactly* the samples
-and gradients of the naive eager tape for the same seed, at the same speed (the CPU kernel is
-not faster here). Both paths use ``RandomGammaGrad`` for the gradient. The diagnostics
+same seed. We switch the selector off (in the bridge session's Grappler options, and
+process-wide for the compiled diagnostics), so the bridge runs the default sampler too: it
+returns *exactly* the samples and gradients of the naive eager tape for the same seed (the CPU
+kernel would save 0.05 ms on a 1x3 draw and nothing at 256x8). Both paths use
+``RandomGammaGrad`` for the gradient. The diagnostics
 :func:`sample_beta_with_gammas` expose the gamma draws and runtime ids.
 """
 
@@ -218,7 +219,7 @@ def _compiled() -> dict[str, Any]:
     if "fns" in _STATE:
         return _STATE["fns"]
     tf = _configure_tf()
-    tfd, gamma_lib, samplers = _tfp_modules()
+    _, gamma_lib, samplers = _tfp_modules()
     spec = [tf.TensorSpec([2, None], tf.float32), tf.TensorSpec([2], tf.int32)]
     bridge = _SessionBridge(tf)
 
@@ -304,8 +305,8 @@ def sample_beta_with_gammas(
     :param a: concentration1 (flattened).
     :param b: concentration0, same size.
     :param seed: int32 seed pair.
-    :param compiled: inside ``tf.function`` (the bridge's mode) or under an eager tape (the
-        naive reference's mode).
+    :param compiled: inside a ``tf.function`` (a graph, like the bridge's session) or under an
+        eager tape (the naive reference's mode).
     :returns: numpy arrays ``z, dz_da, dz_db, log_g1, log_g2`` and the runtime ids
         ``runtime1, runtime2`` of the two gamma draws (1: TFP's default rejection sampler,
         2: TF's CPU ``stateless_gamma`` kernel).

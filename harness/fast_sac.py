@@ -450,11 +450,8 @@ class IncrementalNullCheckMixin:
     Tianshou checks ``buffer.hasnull()`` (a copy and scan of the whole buffer) after every
     collection; this mixin checks the whole buffer at its first collection and afterwards only
     the transitions that collection added, so it raises the same ``MalformedBufferError`` at
-    the same step at a cost independent of the buffer size. It also collects under
-    ``torch.no_grad()``: Tianshou's collector runs the actor with autograd on, so every
-    environment step built a graph nobody differentiates (and Beta-AD computed dz/dalpha,
-    dz/dbeta for nothing); the samples, and so the results, are unchanged. Buffers other than
-    a plain ``ReplayBuffer`` or ``PrioritizedReplayBuffer`` (vector, cached, HER buffers) keep
+    the same step at a cost independent of the buffer size. Buffers other than a plain
+    ``ReplayBuffer`` or ``PrioritizedReplayBuffer`` (vector, cached, HER buffers) keep
     Tianshou's full check. Put it before the trainer class:
     ``class T(IncrementalNullCheckMixin, OffPolicyTrainer)``.
     """
@@ -473,11 +470,10 @@ class IncrementalNullCheckMixin:
         collector = self.params.training_collector
         buffer = collector.buffer
         start = buffer._insertion_idx
-        with torch.no_grad():  # actions go to numpy: no autograd graph, no Beta-AD derivatives
-            collect_stats = collector.collect(
-                n_step=self.params.collection_step_num_env_steps,
-                n_episode=self.params.collection_step_num_episodes,
-            )
+        collect_stats = collector.collect(
+            n_step=self.params.collection_step_num_env_steps,
+            n_episode=self.params.collection_step_num_episodes,
+        )
         if self._new_data_has_null(buffer, start, collect_stats.n_collected_steps):
             raise MalformedBufferError(
                 f"Encountered NaNs in buffer after {self._env_step} steps. Such errors are "

@@ -170,6 +170,19 @@ def install_gradient_checks(algo: SAC) -> None:
         opt._optim.register_step_pre_hook(_grad_check_hook(name))
 
 
+class NoGradCollector(Collector):
+    """Tianshou's ``Collector`` run under ``torch.no_grad()``.
+
+    Tianshou collects with autograd on, so every environment step (training, evaluation, the
+    refill after a resume) built an actor graph nobody differentiates, and Beta-AD computed
+    dz/dalpha, dz/dbeta for nothing. The actions go to NumPy; samples and results are unchanged.
+    """
+
+    def collect(self, *args: Any, **kwargs: Any) -> Any:
+        with torch.no_grad():
+            return super().collect(*args, **kwargs)
+
+
 class HarnessTrainer(IncrementalNullCheckMixin, OffPolicyTrainer):
     """Tianshou's off-policy trainer with counters we can set (warm-up offset, resume).
 
@@ -205,8 +218,7 @@ class HarnessTrainer(IncrementalNullCheckMixin, OffPolicyTrainer):
     def _test_step(self, *args: Any, **kwargs: Any) -> Any:
         t = time.time()
         try:
-            with torch.no_grad():  # deterministic evaluation: nothing to differentiate
-                return super()._test_step(*args, **kwargs)
+            return super()._test_step(*args, **kwargs)
         finally:
             self.eval_time += time.time() - t
 
@@ -238,8 +250,8 @@ class Run:
         if cfg.check_finite:
             install_gradient_checks(self.algo)
         self.buffer = ReplayBuffer(cfg.buffer_size)
-        self.train_collector = Collector(self.algo, self.envs.train, self.buffer)
-        self.test_collector = Collector(self.algo, self.envs.test)
+        self.train_collector = NoGradCollector(self.algo, self.envs.train, self.buffer)
+        self.test_collector = NoGradCollector(self.algo, self.envs.test)
         self.chunks = ckpt.BufferChunks(self.dir)
         self.progress = ProgressCSV(os.path.join(self.dir, "progress.csv"))
         self.train_time = self.test_time = self.wall_offset = 0.0

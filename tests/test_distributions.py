@@ -125,16 +125,18 @@ def test_mc_gradient_of_moments_is_unbiased(cls: type, power: int) -> None:
     assert abs(sum(per_sample) / n - exact) < 4 * se + 1e-4
 
 
-def test_clamped_sample_has_zero_gradient() -> None:
+@pytest.mark.parametrize(("cls", "beta"), [(BetaOMT, 1e4), (BetaAD, 1e6)])
+def test_clamped_sample_has_zero_gradient(cls: type, beta: float) -> None:
     """Concentrations that push samples into the clamp region get no gradient there."""
     torch.manual_seed(0)
     a = torch.full((2000,), 1.0, requires_grad=True)
-    b = torch.full((2000,), 1e4, requires_grad=True)
-    z = BetaOMT(a, b).rsample()
+    b = torch.full((2000,), beta, requires_grad=True)
+    z = cls(a, b).rsample()
     z.sum().backward()
     clamped = z.detach() <= SAMPLE_EPS
-    assert clamped.any()
+    assert clamped.any() and (~clamped).any()
     assert torch.all(a.grad[clamped] == 0) and torch.isfinite(a.grad).all()
+    assert torch.all(a.grad[~clamped] > 0)
 
 
 def test_tanh_normal_log_prob_and_shapes() -> None:

@@ -31,7 +31,7 @@ from tianshou.utils.torch_utils import policy_within_training_step
 from harness.config import Config
 from harness.envs import EnvBundle, make_envs
 from harness.fast_sac import FastSAC, IncrementalNullCheckMixin, build_sac
-from harness.run import DivergenceError, install_gradient_checks
+from harness.run import DivergenceError, NoGradCollector, install_gradient_checks
 from harness.seeding import seed_everything
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -206,8 +206,8 @@ def test_incremental_null_check() -> None:
 
 
 def test_incremental_null_check_in_a_trainer(envs: EnvBundle) -> None:
-    """The mixin in front of OffPolicyTrainer trains, collects without autograd (the update
-    keeps it), and raises on a NaN observation."""
+    """The mixin in front of OffPolicyTrainer trains and raises on a NaN observation; with the
+    harness's ``NoGradCollector`` environment steps run without autograd, the update with it."""
     from tianshou.trainer import OffPolicyTrainer, OffPolicyTrainerParams
 
     class Trainer(IncrementalNullCheckMixin, OffPolicyTrainer):
@@ -216,7 +216,7 @@ def test_incremental_null_check_in_a_trainer(envs: EnvBundle) -> None:
     cfg = Config(hidden_sizes=[16, 16])
     algo = build_sac(cfg, envs, torch.device("cpu"), fast=True)
     buffer = ReplayBuffer(1000)
-    collector = Collector(algo, envs.train, buffer)
+    collector = NoGradCollector(algo, envs.train, buffer)
     collector.reset()
     collector.collect(n_step=64, random=True)
     params = OffPolicyTrainerParams(

@@ -27,7 +27,6 @@ pytest.importorskip("tensorflow_probability")
 from distributions import tfp_bridge  # noqa: E402
 from distributions.beta import (  # noqa: E402
     SAMPLE_EPS,
-    BetaAD,
     NonFiniteGradientError,
     _BridgeSample,
     _mask_numpy,
@@ -200,7 +199,10 @@ def test_session_bridge_graphs_agree() -> None:
     reference = tfp_bridge._SessionBridge(tf, max_static_sizes=0)  # TFP's graph for every size
     for n in (1, 3, 768, 5000):
         ab = np.stack([_conc(n, n), _conc(n, n + 1)])
-        assert fast.callers(n) is not reference.callers(n)
+        # the comparison is flattened per-size graph vs TFP's shared dynamic-shape graph
+        assert (
+            fast.callers(n) is fast._callers[n] and reference.callers(n) is reference._callers[None]
+        )
         for seed in SEEDS:
             for ours, theirs in zip(fast.callers(n), reference.callers(n), strict=True):
                 np.testing.assert_array_equal(ours(ab, seed), theirs(ab, seed))
@@ -243,13 +245,4 @@ def test_clamped_samples_get_zero_gradient() -> None:
     out = _BridgeSample.apply(a, b, _fake_sampler(z, da, db))  # NaN/inf only where clamped
     out.sum().backward()
     assert a.grad.tolist() == [0.0, 5.0, 0.0, 5.0] and b.grad.tolist() == [0.0, -2.0, 0.0, -2.0]
-    # Real TFP draws pushed into the clamp region.
-    torch.manual_seed(0)
-    a2 = torch.full((2000,), 1.0, requires_grad=True)
-    b2 = torch.full((2000,), 1e6, requires_grad=True)
-    z2 = BetaAD(a2, b2).rsample()
-    z2.sum().backward()
-    clamped = z2.detach() <= SAMPLE_EPS
-    assert clamped.any() and (~clamped).any()
-    assert torch.all(a2.grad[clamped] == 0) and torch.isfinite(a2.grad).all()
-    assert torch.all(a2.grad[~clamped] > 0)
+    # Real TFP draws in the clamp region: tests/test_distributions.py (both Beta classes).
