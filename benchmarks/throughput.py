@@ -2,8 +2,8 @@
 """Training throughput: stock Tianshou SAC versus the harness's variants (issue 6).
 
     python benchmarks/throughput.py                          # Hopper-v4, stock vs beta_omt etc.
-    python benchmarks/throughput.py --fast --variants stock beta_omt tanh_normal
-    python benchmarks/throughput.py --variants stock beta_omt:plain beta_omt:fast --sweep 2
+    python benchmarks/throughput.py --variants stock beta_omt:reference beta_omt beta_omt:fused
+    python benchmarks/throughput.py --variants stock beta_omt:rescan beta_omt --sweep 2
     python benchmarks/throughput.py --quick                  # smoke test, well under a minute
 
 What is timed: after a uniform-random warm-up of ``--warmup`` transitions (collected once and
@@ -20,11 +20,12 @@ Variants (``--variants``):
   critics, optimisers, collector, buffer and plain ``OffPolicyTrainer``;
 * ``DIST[+ABLATION...][:MODE]`` -- the harness's algorithm for that family, built by
   ``harness.run.build_algorithm`` from a ``harness.config.Config``, with the gradient checks
-  ``Run`` installs and the harness's ``HarnessTrainer``. MODE ``plain``: Tianshou's ``SAC``
-  and Tianshou's whole-buffer NaN rescan after every step (the harness before issue 6);
-  ``fast``: :class:`harness.fast_sac.FastSAC` and the once-per-transition NaN check
-  (``IncrementalNullCheckMixin``); ``fastalgo`` / ``fastcheck``: only one of the two. Without
-  a suffix, ``--fast`` picks ``fast``, else ``plain``.
+  ``Run`` installs and the harness's ``HarnessTrainer`` (once-per-transition NaN check,
+  ``IncrementalNullCheckMixin``). MODE ``default`` (no suffix): the CLI's default update,
+  :class:`harness.fast_sac.FastSAC` with single-tensor Adam (bitwise Tianshou's);
+  ``fused``: ``--fused-adam``; ``reference``: ``--reference-update`` (Tianshou's
+  ``SAC.update``); ``rescan``: Tianshou's ``SAC.update`` *and* Tianshou's whole-buffer NaN
+  rescan after every step (Tianshou's trainer as it ships).
 
 Measurements are interleaved: every repetition runs every variant once, in an order rotated by
 one per repetition, so a change in machine load hits all variants alike; each row records
@@ -67,37 +68,37 @@ READY_TAG = "THROUGHPUT_READY"
 
 
 MODES = {
-    "plain": (False, False),
-    "fastalgo": (True, False),
-    "fastcheck": (False, True),
-    "fast": (True, True),
+    "default": ("default", True),
+    "fused": ("fused", True),
+    "reference": ("reference", True),
+    "rescan": ("reference", False),
 }
-"""Variant suffix -> (FastSAC?, incremental NaN check of new transitions in the trainer?).
+"""Variant suffix -> (update: ``default``/``fused``/``reference``, incremental NaN check?).
 
-``plain`` is Tianshou's SAC with its whole-buffer NaN rescan after every step (the harness
-before issue 6, but with the harness's no-autograd collector, as every harness variant), ``fast``
-the harness with ``--fast``; the other two attribute the gain."""
+``default``, ``fused`` and ``reference`` are the CLI's default, ``--fused-adam`` and
+``--reference-update``; ``rescan`` adds Tianshou's whole-buffer NaN rescan after every step
+(with the harness's no-autograd collector, as every harness variant)."""
 
 
 @dataclass(frozen=True)
 class Variant:
-    """One thing to measure: stock Tianshou SAC, or a harness family (plain or fast)."""
+    """One thing to measure: stock Tianshou SAC, or a harness family with one update mode."""
 
     label: str
     stock: bool = False
     dist: str = ""
     ablation: tuple[str, ...] = ()
-    fast_algo: bool = False
-    fast_trainer: bool = False
+    update: str = "default"
+    fast_trainer: bool = True
     ad_backend: str = "tfp"
 
 
-def parse_variant(spec: str, default_fast: bool) -> Variant:
-    """``stock`` or ``DIST[@AD_BACKEND][+ABLATION...][:plain|:fastalgo|:fastcheck|:fast]``."""
+def parse_variant(spec: str) -> Variant:
+    """``stock`` or ``DIST[@AD_BACKEND][+ABLATION...][:default|:fused|:reference|:rescan]``."""
     if spec == "stock":
         return Variant("stock", stock=True)
     base, _, mode = spec.partition(":")
-    mode = mode or ("fast" if default_fast else "plain")
+    mode = mode or "default"
     if mode not in MODES:
         raise SystemExit(f"throughput.py: bad variant {spec!r} (suffixes: {', '.join(MODES)})")
     dist, *ablation = base.split("+")
@@ -110,12 +111,12 @@ def parse_variant(spec: str, default_fast: bool) -> Variant:
 
     if dist not in FAMILIES:
         raise SystemExit(f"throughput.py: unknown dist {dist!r}; choose from {sorted(FAMILIES)}")
-    fast_algo, fast_trainer = MODES[mode]
+    update, fast_trainer = MODES[mode]
     return Variant(
         f"{base}:{mode}",
         dist=dist,
         ablation=tuple(sorted(ablation)),
-        fast_algo=fast_algo,
+        update=update,
         fast_trainer=fast_trainer,
         ad_backend=backend or "tfp",
     )
@@ -182,6 +183,8 @@ def config_for(v: Variant, s: Settings) -> Any:
         threads=s.threads,
         device="cpu",
         ad_backend=v.ad_backend,
+        reference_update=v.update == "reference",
+        fused_adam=v.update == "fused",
     )
 
 
@@ -190,14 +193,13 @@ def build_variant(v: Variant, s: Settings, envs: Any) -> tuple[Any, type]:
     import torch
     from tianshou.trainer import OffPolicyTrainer
 
-    from harness.fast_sac import build_sac
-    from harness.run import install_gradient_checks
+    from harness.run import build_algorithm, install_gradient_checks
 
     device = torch.device("cpu")
     if v.stock:
         return build_stock(s, envs, device), OffPolicyTrainer
     cfg = config_for(v, s)
-    algo = build_sac(cfg, envs, device, fast=v.fast_algo)
+    algo = build_algorithm(cfg, envs, device)
     if cfg.check_finite:
         install_gradient_checks(algo)
     return algo, harness_trainer(incremental_null_check=v.fast_trainer)
@@ -483,8 +485,8 @@ def run_sweep(variant: str, s: Settings, n: int, reps: int, log: Any = print) ->
 
 
 def omt_reference(label: str) -> str:
-    """The beta_omt variant a variant is compared with: same mode suffix (``beta_ad@torch:fast``
-    -> ``beta_omt:fast``)."""
+    """The beta_omt variant a variant is compared with: same mode suffix (``beta_ad@torch:fused``
+    -> ``beta_omt:fused``)."""
     mode = label.partition(":")[2]
     return f"beta_omt:{mode}" if mode else "beta_omt"
 
@@ -587,7 +589,6 @@ def build_parser() -> argparse.ArgumentParser:
     a("--burn-in", type=int, default=100, help="untimed training steps before timing")
     a("--reps", type=int, default=3, help="repetitions (interleaved)")
     a("--threads", type=int, default=1, help="torch threads of the in-process measurements")
-    a("--fast", action="store_true", help="variants without a :MODE suffix use :fast")
     a("--eval-episodes", type=int, default=10, help="evaluation episodes (timed apart)")
     a("--buffer-size", type=int, default=1_000_000)
     a("--buffer-fill", type=int, default=0, help="pad the buffer to N transitions first")
@@ -629,7 +630,7 @@ def apply_quick(ns: argparse.Namespace) -> None:
 def worker_main(ns: argparse.Namespace) -> int:
     """One measurement in a subprocess: set up, report ready, wait for 'go', time, report."""
     s = settings_from(ns)
-    v = parse_variant(ns.variants[0], ns.fast)
+    v = parse_variant(ns.variants[0])
     warm = warm_buffer(s)
 
     def wait_for_go() -> None:
@@ -647,7 +648,7 @@ def main(argv: list[str] | None = None) -> int:
         return worker_main(ns)
     if ns.quick:
         apply_quick(ns)
-    variants = [parse_variant(x, ns.fast) for x in ns.variants]
+    variants = [parse_variant(x) for x in ns.variants]
     s = settings_from(ns)
     stamp = time.strftime("%Y%m%d-%H%M%S")
     prefix = Path(ns.out) if ns.out else ROOT / "benchmarks" / "results" / f"throughput_{stamp}"
@@ -668,9 +669,7 @@ def main(argv: list[str] | None = None) -> int:
     )
     if ns.sweep > 1:
         spec = ns.sweep_variant or next((x for x in ns.variants if x != "stock"), "beta_omt")
-        spec = (
-            spec if ":" in spec or spec == "stock" else f"{spec}:{'fast' if ns.fast else 'plain'}"
-        )
+        spec = spec if ":" in spec or spec == "stock" else f"{spec}:default"
         rows += run_sweep(
             spec, s, ns.sweep, ns.sweep_reps or ns.reps, log=lambda m: print(m, flush=True)
         )

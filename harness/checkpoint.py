@@ -16,6 +16,7 @@ from __future__ import annotations
 import glob
 import io
 import os
+import shutil
 import signal
 from typing import Any
 
@@ -127,6 +128,17 @@ def _maybe_die_midway(fh: Any, data: bytes) -> None:
         fh.write(data[: len(data) // 2])
         fh.flush()
         os.kill(os.getpid(), signal.SIGKILL)
+
+
+def remove_resume_state(run_dir: str) -> None:
+    """Delete what only a resume reads (``checkpoint.pt`` and the buffer chunks) of a finished
+    run; weights, ``progress.csv``, ``result.json``, ``config.json`` and the events stay."""
+    path = os.path.join(run_dir, CHECKPOINT)  # first: a kill in between leaves no dangling
+    if os.path.exists(path):  # reference to deleted chunks
+        os.unlink(path)
+    buffer_dir = os.path.join(run_dir, BUFFER_DIR)
+    if os.path.isdir(buffer_dir):
+        shutil.rmtree(buffer_dir)
 
 
 def save_checkpoint(run_dir: str, state: dict[str, Any]) -> None:

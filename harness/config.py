@@ -9,6 +9,7 @@ import argparse
 import os
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
+from decimal import Decimal, InvalidOperation
 from typing import Any
 
 from distributions.beta import AD_BACKENDS
@@ -57,7 +58,9 @@ class Config:
     checkpoint_buffer: bool = True
     progress_bar: bool = False
     check_finite: bool = True
-    fast: bool = False
+    reference_update: bool = False
+    fused_adam: bool = False
+    keep_buffer: bool = False
 
     @property
     def variant(self) -> str:
@@ -70,11 +73,43 @@ class Config:
 
     @property
     def n_epochs(self) -> int:
-        """Epochs after the random warm-up (env steps count the warm-up, see README)."""
+        """Epochs after the random warm-up (env steps count the warm-up, see README); the last
+        one is shorter when ``total_steps - start_steps`` is not a multiple of ``epoch_steps``."""
         return -(-(self.total_steps - self.start_steps) // self.epoch_steps)
+
+    def epoch_length(self, env_step: int) -> int:
+        """Env steps of the epoch that starts at ``env_step``: never past ``total_steps``."""
+        return min(self.epoch_steps, self.total_steps - env_step)
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
+
+
+SEED_MAX = 2**31 - 2
+"""Largest ``--seed``: EnvPool takes int32 seeds and the test envs get ``seed + 1``."""
+
+
+def count(text: str) -> int:
+    """An integer count that may be written ``1000000``, ``1_000_000`` or ``1e6``.
+
+    Scientific notation must denote an integer (``1.5e3`` is 1500; ``1.5e3.5`` and ``2.5`` are
+    refused); argparse turns the ``ValueError`` into a one-line error.
+    """
+    text = text.strip()
+    try:
+        return int(text)
+    except ValueError:
+        pass
+    try:
+        value = Decimal(text.replace("_", ""))
+    except InvalidOperation:
+        raise ValueError(text) from None
+    if not value.is_finite() or value.adjusted() > 18 or value != value.to_integral_value():
+        raise ValueError(text)
+    return int(value)
+
+
+count.__name__ = "integer"  # argparse: "invalid integer value: '1.5e3.5'"
 
 
 class _Parser(argparse.ArgumentParser):
@@ -100,8 +135,8 @@ def build_parser() -> argparse.ArgumentParser:
     a("--hidden-sizes", type=int, nargs="+", default=d.hidden_sizes, help="MLP widths")
     a("--actor-lr", type=float, default=d.actor_lr)
     a("--critic-lr", type=float, default=d.critic_lr)
-    a("--batch-size", type=int, default=d.batch_size)
-    a("--buffer-size", type=int, default=d.buffer_size)
+    a("--batch-size", type=count, default=d.batch_size)
+    a("--buffer-size", type=count, default=d.buffer_size)
     a("--gamma", type=float, default=d.gamma, help="discount factor")
     a("--tau", type=float, default=d.tau, help="target smoothing, every update")
     a("--alpha", type=float, default=d.alpha, help="temperature (fixed unless --auto-alpha)")
@@ -109,10 +144,10 @@ def build_parser() -> argparse.ArgumentParser:
     a("--alpha-lr", type=float, default=d.alpha_lr, help="Adam lr of log alpha (--auto-alpha)")
     a("--target-entropy", type=float, default=None, help="default: -action_dim")
     a("--updates-per-step", type=float, default=d.updates_per_step)
-    a("--start-steps", type=int, default=d.start_steps, help="uniform-random warm-up steps")
-    a("--total-steps", type=int, default=d.total_steps, help="env steps, warm-up included")
-    a("--epoch-steps", type=int, default=d.epoch_steps, help="env steps between evaluations")
-    a("--test-episodes", type=int, default=d.test_episodes, help="episodes per evaluation")
+    a("--start-steps", type=count, default=d.start_steps, help="uniform-random warm-up steps")
+    a("--total-steps", type=count, default=d.total_steps, help="env steps, warm-up included")
+    a("--epoch-steps", type=count, default=d.epoch_steps, help="env steps between evaluations")
+    a("--test-episodes", type=count, default=d.test_episodes, help="episodes per evaluation")
     a("--device", default=d.device, help="auto, cpu, cuda, cuda:N")
     a(
         "--threads",
@@ -133,7 +168,21 @@ def build_parser() -> argparse.ArgumentParser:
     )
     a("--progress-bar", action="store_true", help="show Tianshou's tqdm bars")
     a("--no-check-finite", dest="check_finite", action="store_false", help="skip NaN checks")
-    a("--fast", action="store_true", help="leaner SAC update (FastSAC), same arithmetic; README")
+    a(
+        "--reference-update",
+        action="store_true",
+        help="run Tianshou's own SAC.update (the default update computes the same bits faster)",
+    )
+    a(
+        "--fused-adam",
+        action="store_true",
+        help="fused Adam kernel: faster, agrees with Tianshou to ~1e-7 per step, not bitwise",
+    )
+    a(
+        "--keep-buffer",
+        action="store_true",
+        help="keep the replay buffer of a finished run (to continue it to more --total-steps)",
+    )
     return p
 
 
@@ -170,6 +219,11 @@ def validate(cfg: Config) -> Config:
     _require(all(h > 0 for h in cfg.hidden_sizes), "--hidden-sizes must be positive")
     _require(cfg.start_steps >= 0, f"--start-steps must be >= 0, got {cfg.start_steps}")
     _require(cfg.threads >= 0, f"--threads must be >= 0, got {cfg.threads}")
+    _require(0 <= cfg.seed <= SEED_MAX, f"--seed must be in [0, {SEED_MAX}], got {cfg.seed}")
+    _require(
+        not (cfg.reference_update and cfg.fused_adam),
+        "--fused-adam applies to the default update, not to --reference-update",
+    )
     _require(
         cfg.start_steps < cfg.total_steps,
         f"--start-steps ({cfg.start_steps}) must be below --total-steps ({cfg.total_steps})",
@@ -184,9 +238,25 @@ def validate(cfg: Config) -> Config:
 
 
 def _check_task(task: str) -> None:
+    """The task exists and has a continuous (``Box``) action space."""
+    import warnings
+
     import gymnasium as gym
 
     _require(task in gym.registry, f"unknown task {task!r} (paper: {', '.join(PAPER_TASKS)})")
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            env = gym.make(task)
+    except Exception as exc:  # noqa: BLE001 - any failure to build the env is bad input
+        raise UsageError(f"cannot make task {task!r}: {type(exc).__name__}: {exc}") from None
+    space = env.action_space
+    env.close()
+    _require(
+        isinstance(space, gym.spaces.Box),
+        f"task {task!r} has a {type(space).__name__} action space; SAC here needs a continuous "
+        "(Box) action space",
+    )
 
 
 def _check_device(device: str) -> None:

@@ -1,4 +1,4 @@
-"""A faster SAC update that computes what Tianshou's ``SAC`` computes (``--fast``).
+"""The harness's SAC update: what Tianshou's ``SAC`` computes, bit for bit, with less around it.
 
 :class:`FastSAC` is a drop-in subclass of ``tianshou.algorithm.SAC``: same constructor, same
 networks, same optimiser objects (``policy_optim``, ``critic_optim``, ``critic2_optim``), same
@@ -16,9 +16,10 @@ arithmetic in the same order, drawing the same random numbers, but with less aro
   (each critic's gradient depends only on its own loss, so this equals two backward passes);
 * the actor loss sees *detached* critic weights, so its backward pass skips the critics'
   weight gradients, which Tianshou computes and then discards (about 11 % of the update FLOPs);
-* Adam runs with its fused kernel (``fused_adam=True``; bitwise-equal single-tensor Adam with
-  ``fused_adam=False``), the Polyak update is three ``torch._foreach_*`` calls with Tianshou's
-  rounding (``tau * src + (1 - tau) * tgt``), the train-mode switch sets flags instead of
+* Adam is Tianshou's (single-tensor, bitwise equal) unless ``fused_adam=True``
+  (``--fused-adam``: one fused kernel per tensor, equal to ~1e-7 relative per step); the
+  Polyak update is three ``torch._foreach_*`` calls with Tianshou's rounding
+  (``tau * src + (1 - tau) * tgt``), the train-mode switch sets flags instead of
   recursing through ``Module.train`` and the three loss statistics leave the device in one
   transfer.
 
@@ -150,7 +151,7 @@ class FastSAC(SAC):
         alpha: float | Alpha = 0.2,
         n_step_return_horizon: int = 1,
         deterministic_eval: bool = True,
-        fused_adam: bool = True,
+        fused_adam: bool = False,
     ) -> None:
         super().__init__(
             policy=policy,
@@ -502,15 +503,3 @@ class IncrementalNullCheckMixin:
             return buffer.hasnull()  # the buffer did not append as expected: check it all
         idx = (start + np.arange(n_added)) % buffer.maxsize
         return _any_null(buffer._meta, idx)
-
-
-# ------------------------------------------------------------------------------- building
-
-
-def build_sac(cfg: Any, envs: Any, device: torch.device, fast: bool) -> SAC:
-    """``harness.run.build_algorithm`` with ``cfg.fast`` set to ``fast`` (FastSAC or SAC)."""
-    import dataclasses
-
-    from harness import run
-
-    return run.build_algorithm(dataclasses.replace(cfg, fast=fast), envs, device)

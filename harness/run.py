@@ -29,6 +29,7 @@ from tianshou.trainer import OffPolicyTrainer, OffPolicyTrainerParams
 from tianshou.utils import TensorboardLogger
 from tianshou.utils.net.common import Net
 from tianshou.utils.net.continuous import ContinuousCritic
+from tianshou.utils.torch_utils import policy_within_training_step
 from torch.utils.tensorboard import SummaryWriter
 
 from distributions.beta import NonFiniteGradientError
@@ -39,7 +40,7 @@ from harness.envs import EnvBundle, make_envs
 from harness.fast_sac import FastSAC, IncrementalNullCheckMixin
 from harness.io import ProgressCSV, check_writable, read_json, write_json
 from harness.policy import DistributionActor, FamilySACPolicy, NonFiniteParameterError
-from harness.seeding import rng_state, seed_everything, set_rng_state
+from harness.seeding import derive_seed, rng_state, seed_everything, set_rng_state
 
 EXIT_OK, EXIT_USAGE, EXIT_DIVERGED = 0, 2, 3
 PACKAGES = ("torch", "tianshou", "gymnasium", "mujoco", "envpool", "numpy", "tensorflow")
@@ -107,7 +108,11 @@ def _critic(obs_dim: int, act_dim: int, hidden: list[int], device: torch.device)
 
 
 def build_algorithm(cfg: Config, envs: EnvBundle, device: torch.device) -> SAC:
-    """Tianshou SAC (``FastSAC`` with ``--fast``) with the chosen family (Table 3 values)."""
+    """SAC with the chosen family (Table 3 values).
+
+    The update is :class:`FastSAC`, bitwise Tianshou's ``SAC.update`` (``--fused-adam``: the
+    fused Adam kernel, equal to ~1e-7 per step); ``--reference-update`` runs Tianshou's own.
+    """
     family = get_family(cfg.dist)
     obs_dim = int(math.prod(envs.observation_space.shape))
     act_dim = int(math.prod(envs.action_space.shape))
@@ -126,7 +131,11 @@ def build_algorithm(cfg: Config, envs: EnvBundle, device: torch.device) -> SAC:
         target = -float(act_dim) if cfg.target_entropy is None else cfg.target_entropy
         alpha = AutoAlpha(target, math.log(cfg.alpha), AdamOptimizerFactory(lr=cfg.alpha_lr))
         alpha.to(device)
-    return make_sac(FastSAC if cfg.fast else SAC, policy, cfg, obs_dim, act_dim, device, alpha)
+    if cfg.reference_update:
+        return make_sac(SAC, policy, cfg, obs_dim, act_dim, device, alpha)
+    return make_sac(
+        FastSAC, policy, cfg, obs_dim, act_dim, device, alpha, fused_adam=cfg.fused_adam
+    )
 
 
 def make_sac(
@@ -137,8 +146,10 @@ def make_sac(
     act_dim: int,
     device: torch.device,
     alpha: float | AutoAlpha,
+    **extra: Any,
 ) -> SAC:
-    """Tianshou SAC around ``policy``: twin critics, Adam, tau, gamma, 1-step TD (Table 3)."""
+    """Tianshou SAC around ``policy``: twin critics, Adam, tau, gamma, 1-step TD (Table 3);
+    ``extra`` goes to ``algorithm_cls`` (``fused_adam`` of :class:`FastSAC`)."""
     return algorithm_cls(
         policy=policy,
         policy_optim=AdamOptimizerFactory(lr=cfg.actor_lr),
@@ -150,6 +161,7 @@ def make_sac(
         gamma=cfg.gamma,
         alpha=alpha,
         n_step_return_horizon=1,
+        **extra,
     )
 
 
@@ -249,7 +261,9 @@ class Run:
         self.algo = build_algorithm(cfg, self.envs, self.device)
         if cfg.check_finite:
             install_gradient_checks(self.algo)
-        self.buffer = ReplayBuffer(cfg.buffer_size)
+        # Tianshou's buffer samples minibatch indices from its own generator (seed 42 unless
+        # told): seed it from the run's seed, so different seeds draw different minibatches.
+        self.buffer = ReplayBuffer(cfg.buffer_size, random_seed=derive_seed(cfg.seed, "buffer"))
         self.train_collector = NoGradCollector(self.algo, self.envs.train, self.buffer)
         self.test_collector = NoGradCollector(self.algo, self.envs.test)
         self.chunks = ckpt.BufferChunks(self.dir)
@@ -292,7 +306,7 @@ class Run:
             "config": self.cfg.to_dict(),
             "algorithm": self.algo.state_dict(),
             "alpha_optim": self._alpha_optim_state(),
-            "rng": rng_state(),
+            "rng": {**rng_state(), "buffer": self.buffer._random_state.get_state()},
             "counters": {
                 "env_step": trainer._env_step,
                 "epoch": trainer._epoch,
@@ -333,6 +347,7 @@ class Run:
             self.chunks.restore(chunks, self.buffer)
             self._close_buffer_episode()
         set_rng_state(state["rng"])
+        self.buffer._random_state.set_state(state["rng"]["buffer"])
 
     def _close_buffer_episode(self) -> None:
         """The episode in flight at the kill is cut: mark its last transition truncated."""
@@ -418,14 +433,17 @@ class Run:
         else:
             trainer = self._resume(resume_state)
         try:
-            while trainer._epoch < cfg.n_epochs:
+            while trainer._env_step < cfg.total_steps:
                 self._epoch(trainer)
         except DIVERGENCE as exc:
             return self._diverged(trainer, exc)
         self.save_weights("policy_final.pt")
         result = self.result(trainer, "finished")
+        result["buffer_kept"] = cfg.keep_buffer
         write_json(os.path.join(self.dir, "result.json"), result)
         self.logger.finalize()
+        if not cfg.keep_buffer:
+            ckpt.remove_resume_state(self.dir)
         print(
             f"finished {cfg.task} {cfg.variant} seed {cfg.seed}: final return "
             f"{result['final_return_mean']:.1f} at step {result['final_env_step']}, "
@@ -439,7 +457,8 @@ class Run:
         self.progress.rewrite([])
         trainer = self.make_trainer(purge_step=None)
         self.train_collector.reset()
-        self.train_collector.collect(n_step=cfg.start_steps, random=True)
+        if cfg.start_steps > 0:  # Tianshou refuses n_step=0
+            self.train_collector.collect(n_step=cfg.start_steps, random=True)
         trainer.start(cfg.start_steps, 0, 0, None)
         test = trainer.initial_test()
         self.test_time += trainer.eval_time
@@ -460,13 +479,21 @@ class Run:
                 "policy (not counted in env_step)",
                 flush=True,
             )
-            self.train_collector.collect(n_step=n)
-            self.refill_steps += n
+            self.refill(n)
         trainer.start(c["env_step"], c["epoch"], c["update_step"], state["best"])
         print(f"resumed {self.dir} at env step {c['env_step']} (epoch {c['epoch']})", flush=True)
         return trainer
 
+    def refill(self, n: int) -> None:
+        """Refill the buffer with ``n`` steps drawn from pi (as training collects, not the mean:
+        the policy acts deterministically outside a training step)."""
+        with policy_within_training_step(self.algo.policy):
+            self.train_collector.collect(n_step=n)
+        self.refill_steps += n
+
     def _epoch(self, trainer: HarnessTrainer) -> None:
+        """One epoch (a shorter last one so that training stops at ``--total-steps``)."""
+        trainer.params.epoch_num_steps = self.cfg.epoch_length(trainer._env_step)
         t, test_before = time.time(), trainer.eval_time
         stats = trainer.execute_epoch()
         test_dt = trainer.eval_time - test_before
@@ -513,13 +540,33 @@ def prepare_run_dir(cfg: Config) -> dict[str, Any] | None | bool:
     if finished and not cfg.resume:
         raise UsageError(f"run {d} is already finished; pass --overwrite to start it again")
     if finished:
-        return False
+        return _continuation(cfg)
     if started and not cfg.resume:
         raise UsageError(f"unfinished run in {d}; pass --resume to continue or --overwrite")
     if not cfg.resume or not os.path.exists(os.path.join(d, ckpt.CHECKPOINT)):
         return None
     state = ckpt.load_checkpoint(d)
     ckpt.check_matches(state["config"], cfg.to_dict())
+    return state
+
+
+def _continuation(cfg: Config) -> dict[str, Any] | bool:
+    """``--resume`` of a finished run: its checkpoint when ``--total-steps`` asks for more steps
+    than it trained (it needs the state kept by ``--keep-buffer``), else ``False``."""
+    d = cfg.run_dir
+    result = read_json(os.path.join(d, "result.json"))
+    last = result.get("last_step")
+    if result.get("status") != "finished" or not isinstance(last, int) or cfg.total_steps <= last:
+        return False
+    if not os.path.exists(os.path.join(d, ckpt.CHECKPOINT)):
+        raise UsageError(
+            f"run {d} finished at env step {last} and its replay buffer and checkpoint were "
+            f"deleted; to continue a run to more steps, train it with --keep-buffer"
+        )
+    state = ckpt.load_checkpoint(d)
+    ckpt.check_matches(state["config"], cfg.to_dict())
+    if state["counters"]["env_step"] != last:
+        raise UsageError(f"checkpoint of {d} is not at the run's last step {last}")
     return state
 
 
@@ -565,6 +612,8 @@ def execute(cfg: Config) -> int:
     ckpt.remove_partial_writes(cfg.run_dir)
     if state is None:
         remove_stale_outputs(cfg.run_dir)
+    elif os.path.exists(os.path.join(cfg.run_dir, "result.json")):
+        os.unlink(os.path.join(cfg.run_dir, "result.json"))  # continued: unfinished again
     run = Run(cfg)
     write_config(cfg, run)
     return run.train(state if isinstance(state, dict) else None)

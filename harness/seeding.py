@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import random
+import zlib
 from typing import Any
 
 import numpy as np
@@ -14,6 +15,17 @@ def seed_everything(seed: int) -> None:
     random.seed(seed)
     np.random.seed(seed)
     torch.manual_seed(seed)
+
+
+def derive_seed(seed: int, stream: str) -> int:
+    """An independent 32-bit seed for a named generator of run ``seed`` (NumPy SeedSequence).
+
+    Generators a library keeps for itself (Tianshou's ``ReplayBuffer`` sampler) get one, so
+    that runs of different seeds draw different streams and no two generators of one run share
+    a stream.
+    """
+    key = zlib.crc32(stream.encode())
+    return int(np.random.SeedSequence(seed, spawn_key=(key,)).generate_state(1)[0])
 
 
 def rng_state() -> dict[str, Any]:

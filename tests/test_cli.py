@@ -40,7 +40,8 @@ def test_smoke_run_writes_every_output(smoke_root: Path, dist: str, ablation: li
     d = _run_dir(smoke_root, dist, ablation)
     for name in ("config.json", "progress.csv", "result.json", "policy_best.pt"):
         assert (d / name).is_file(), name
-    assert (d / "policy_final.pt").is_file() and (d / "checkpoint.pt").is_file()
+    assert (d / "policy_final.pt").is_file()
+    assert not (d / "checkpoint.pt").exists() and not (d / "buffer").exists()  # no --keep-buffer
     assert any(p.name.startswith("events.out.tfevents") for p in d.iterdir())
     rows = read_progress(d / "progress.csv")
     assert list(rows[0]) == list(PROGRESS_COLUMNS)
@@ -92,7 +93,15 @@ BAD_INPUT = [
     (["--start-steps", "700"], "must be below --total-steps"),
     (["--gamma", "1.5"], "--gamma must be in (0, 1]"),
     (["--seed", "abc"], "invalid int value"),
+    (["--seed", "-1"], "--seed must be in [0, "),
+    (["--seed", "4294967295"], "--seed must be in [0, "),
     (["--resume", "--overwrite"], "exclude each other"),
+    (["--task", "CartPole-v1"], "needs a continuous (Box) action space"),
+    (["--total-steps", "1.5e3.5"], "invalid integer value: '1.5e3.5'"),
+    (["--total-steps", "2.5"], "invalid integer value: '2.5'"),
+    (["--batch-size", "1e-3"], "invalid integer value: '1e-3'"),
+    (["--buffer-size", "inf"], "invalid integer value: 'inf'"),
+    (["--reference-update", "--fused-adam"], "--fused-adam applies to the default update"),
 ]
 
 
@@ -104,6 +113,33 @@ def test_bad_input_exits_2_with_one_line(tmp_path: Path, args: list[str], messag
     assert len(lines) == 1 and message in lines[0], proc.stderr
     assert "Traceback" not in proc.stderr
     assert not (tmp_path / "exp" / "Hopper-v4").exists()
+
+
+def test_scientific_counts_and_exact_budget(tmp_path: Path) -> None:
+    """``1e3``-style counts are accepted; a budget that is not the warm-up plus a multiple of
+    ``--epoch-steps`` ends with a shorter epoch at exactly ``--total-steps``."""
+    args = ["--total-steps", "3e2", "--start-steps", "1E2", "--epoch-steps", "500"]
+    proc = run_cli(*TINY, *args, "--logdir", str(tmp_path))
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    d = _run_dir(tmp_path, "beta_omt", [])
+    rows = read_progress(d / "progress.csv")
+    assert [(int(r["env_step"]), int(r["update_step"])) for r in rows] == [(100, 0), (300, 200)]
+    config = json.loads((d / "config.json").read_text())
+    assert (config["total_steps"], config["start_steps"]) == (300, 100)
+    assert json.loads((d / "result.json").read_text())["last_step"] == 300
+
+
+def test_no_warm_up(tmp_path: Path) -> None:
+    """``--start-steps 0``: no random steps; the first evaluation is of the initial policy."""
+    args = ["--start-steps", "0", "--total-steps", "300"]
+    proc = run_cli(*TINY, *args, "--logdir", str(tmp_path))
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    rows = read_progress(_run_dir(tmp_path, "beta_omt", []) / "progress.csv")
+    assert [(int(r["env_step"]), int(r["update_step"])) for r in rows] == [
+        (0, 0),
+        (200, 200),
+        (300, 300),
+    ]
 
 
 def test_unwritable_logdir(tmp_path: Path) -> None:

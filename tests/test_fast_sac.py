@@ -1,11 +1,11 @@
-"""FastSAC computes what Tianshou's SAC computes; the throughput benchmark runs (issue 6).
+"""The default update (FastSAC) computes what Tianshou's SAC computes; the benchmark runs.
 
 Equivalence protocol: both algorithms are built by ``build_algorithm`` from the same seed (so
 the same initial weights), then each does N updates from its own copy of one replay buffer
 (the copy includes the buffer's sampler state, so both draw the same mini-batches) after the
-same ``torch.manual_seed``. With ``fused_adam=False`` every operation and its order are
-Tianshou's, so losses and parameters must be *bitwise* equal. With the default fused Adam
-kernel the last bits of each Adam step differ (float32; about 1e-7 relative per step), so
+same ``torch.manual_seed``. With the default single-tensor Adam every operation and its order
+are Tianshou's, so losses and parameters must be *bitwise* equal. With ``--fused-adam`` the
+fused kernel's last bits of each Adam step differ (float32; about 1e-7 relative per step), so
 after 50 updates the tolerances are rtol 1e-4 / atol 1e-6 on losses and rtol 1e-4 / atol 1e-5
 on parameters.
 """
@@ -13,6 +13,7 @@ on parameters.
 from __future__ import annotations
 
 import copy
+import dataclasses
 import os
 import subprocess
 import sys
@@ -30,12 +31,17 @@ from tianshou.utils.torch_utils import policy_within_training_step
 
 from harness.config import Config
 from harness.envs import EnvBundle, make_envs
-from harness.fast_sac import FastSAC, IncrementalNullCheckMixin, build_sac
-from harness.run import DivergenceError, NoGradCollector, install_gradient_checks
+from harness.fast_sac import FastSAC, IncrementalNullCheckMixin
+from harness.run import DivergenceError, NoGradCollector, build_algorithm, install_gradient_checks
 from harness.seeding import seed_everything
 
 ROOT = Path(__file__).resolve().parent.parent
 N_UPDATES = 50
+
+
+def build_sac(cfg: Config, envs: EnvBundle, device: torch.device, fast: bool) -> SAC:
+    """The harness's default update (``fast``) or ``--reference-update`` (Tianshou's SAC)."""
+    return build_algorithm(dataclasses.replace(cfg, reference_update=not fast), envs, device)
 
 
 @pytest.fixture(scope="module")
@@ -64,6 +70,7 @@ def _pair(cfg: Config, envs: EnvBundle, fused: bool) -> tuple[SAC, FastSAC]:
     seed_everything(0)
     fast = build_sac(cfg, envs, torch.device("cpu"), fast=True)
     assert type(plain) is SAC and isinstance(fast, FastSAC)
+    assert not fast.fused_adam  # the CLI default is the bitwise-equal kernel
     fast.set_fused_adam(fused)
     return plain, fast
 
@@ -256,12 +263,12 @@ def test_incremental_null_check_in_a_trainer(envs: EnvBundle) -> None:
 
 
 def test_quick_benchmark(tmp_path: Path) -> None:
-    """``benchmarks/throughput.py --quick``: stock vs fast, the 2-process sweep, CSV + md."""
+    """``benchmarks/throughput.py --quick``: stock vs the harness, the 2-process sweep, CSV + md."""
     prefix = tmp_path / "quick"
     t = time.time()
     proc = subprocess.run(
         [sys.executable, str(ROOT / "benchmarks" / "throughput.py"), "--quick"]
-        + ["--variants", "stock", "beta_omt:fast", "--out", str(prefix)],
+        + ["--variants", "stock", "beta_omt", "beta_omt:fused", "--out", str(prefix)],
         cwd=ROOT,
         capture_output=True,
         text=True,
@@ -271,7 +278,7 @@ def test_quick_benchmark(tmp_path: Path) -> None:
     assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-2000:]
     csv_text = prefix.with_suffix(".csv").read_text()
     md = prefix.with_suffix(".md").read_text()
-    for needle in ("stock", "beta_omt:fast", "sweep1", "sweep2"):
+    for needle in ("stock", "beta_omt:default", "beta_omt:fused", "sweep1", "sweep2"):
         assert needle in csv_text
-    assert "| beta_omt:fast |" in md and "2 concurrent runs" in md
+    assert "| beta_omt:default |" in md and "2 concurrent runs" in md
     print(f"quick benchmark: {time.time() - t:.1f} s")

@@ -127,3 +127,32 @@ def test_unreadable_and_mismatched_checkpoints_exit_2(tmp_path: Path) -> None:
     assert bad.returncode == 2 and "unreadable checkpoint" in bad.stderr
     assert len(bad.stderr.strip().splitlines()) == 1
     assert (d / "progress.csv").read_bytes() == before  # nothing overwritten
+
+
+def test_finished_run_drops_its_buffer_unless_kept(tmp_path: Path, reference: Path) -> None:
+    """A finished run keeps weights, progress, result, config and events only; continuing it
+    to more steps is refused with one line. With ``--keep-buffer`` it continues."""
+    names = {p.name for p in reference.iterdir() if not p.name.startswith("events.out")}
+    assert names == {"config.json", "progress.csv", "result.json", "policy_best.pt"} | {
+        "policy_final.pt"
+    }
+    more = [*LONG, "--total-steps", "1800", "--logdir", str(reference.parents[2]), "--resume"]
+    refused = run_cli(*more)
+    assert refused.returncode == 2 and "--keep-buffer" in refused.stderr
+    assert len(refused.stderr.strip().splitlines()) == 1
+
+    d = _dir(tmp_path)
+    kept = run_cli(*LONG, "--logdir", str(tmp_path), "--keep-buffer")
+    assert kept.returncode == 0, kept.stderr[-3000:]
+    assert (d / "checkpoint.pt").is_file() and len(list((d / "buffer").glob("chunk_*"))) == 7
+    assert json.loads((d / "result.json").read_text())["buffer_kept"] is True
+    first = read_progress(d / "progress.csv")
+    cont = run_cli(*LONG, "--total-steps", "1800", "--logdir", str(tmp_path), "--resume")
+    assert cont.returncode == 0, cont.stderr[-3000:]
+    assert "resumed" in cont.stdout and "env step 1400" in cont.stdout
+    rows = read_progress(d / "progress.csv")
+    assert without_time(rows[: len(first)]) == without_time(first)
+    assert [int(r["env_step"]) for r in rows[len(first) :]] == [1600, 1800]
+    result = json.loads((d / "result.json").read_text())
+    assert result["status"] == "finished" and result["last_step"] == 1800
+    assert not (d / "checkpoint.pt").exists() and not (d / "buffer").exists()  # not kept now
