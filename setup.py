@@ -21,7 +21,7 @@ setup(
     long_description_content_type="text/markdown",
     python_requires=">=3.11,<3.12",
     packages=["distributions", "harness"],
-    py_modules=["mujoco_sac", "plot", "sweep", "paper_results"],
+    py_modules=["mujoco_sac", "evaluate", "plot", "sweep", "paper_results"],
     install_requires=requirements("requirements.txt"),
     extras_require={"test": requirements("requirements-test.txt"), "ray": ["ray==2.60.0"]},
     entry_points={"console_scripts": ["mujoco-sac=mujoco_sac:main"]},
