@@ -31,10 +31,12 @@ Conventions (the paper states none of these, so they are choices made here):
   seed counts and the step where fewer seeds remain.
 * Smoothing is applied to the aggregated mean and std curves (mean +- 2 *
   smoothed std), as in the Tianshou-derived plotter of the authors' code.
-* std is the sample standard deviation (``ddof=1``) when a cell has >= 2
-  seeds (``--ddof 0`` gives the population std, which is what the authors'
-  Tianshou-derived plotter used for its curves); with a single seed the std is
-  undefined and printed as ``-``.
+* std is the population standard deviation (``ddof=0``, ``np.std``), the
+  convention of the authors' Tianshou-derived plotter, so that our ± 2 std
+  bands and Table 2 cells compare with the paper's; ``--ddof 1`` gives the
+  sample std, sqrt(n / (n - 1)) times wider (1.118x with 5 seeds). The tables
+  and figures say which was used. With a single seed the std is undefined (for
+  either choice) and printed as ``-``.
 * "Final return" of a seed = ``test_return_mean`` of its last evaluation.
 * Aggregate scores are normalised per task by the paper's SAC-TanhNormal
   final return on that task (Table 2: Ant-v4 5309, HalfCheetah-v4 12198,
@@ -68,6 +70,8 @@ import paper_results as paper
 REQUIRED_COLUMNS = ("env_step", "test_return_mean")
 #: Top-level directories of the root that are not tasks.
 NON_TASK_DIRS = frozenset({"figures", "logs"})
+#: std convention (``--ddof``): 0 = population std, ``np.std``, as the authors' plotter.
+DEFAULT_DDOF = 0
 
 COLORS = {
     "beta_ad": "#0072B2",
@@ -266,10 +270,13 @@ def ordered_tasks(tasks: Iterable[str]) -> list[str]:
 # --------------------------------------------------------------------- statistics
 
 
-def std(values: Sequence[float] | np.ndarray, ddof: int = 1) -> float:
-    """Standard deviation with ``ddof``; ``nan`` when there are <= ddof values."""
+def std(values: Sequence[float] | np.ndarray, ddof: int = DEFAULT_DDOF) -> float:
+    """Standard deviation with ``ddof``; ``nan`` for fewer than 2 (or ``ddof + 1``) values.
+
+    A single seed has no spread to report: ``nan`` (printed ``-``), not the 0 of ``np.std``.
+    """
     x = np.asarray(values, dtype=float)
-    if x.size <= ddof:
+    if x.size < max(2, ddof + 1):
         return float("nan")
     return float(np.std(x, ddof=ddof))
 
@@ -314,12 +321,12 @@ class Curve:
         return int(self.steps[after_max[0]]) if after_max.size else None
 
 
-def aggregate_curve(runs: Sequence[Run], ddof: int = 1) -> Curve:
+def aggregate_curve(runs: Sequence[Run], ddof: int = DEFAULT_DDOF) -> Curve:
     """Mean and std of the test return over seeds at every env_step.
 
     Seeds are aligned on env_step; at each step only the seeds that have it
-    are used (``n`` counts them). The std at a step with fewer than
-    ``ddof + 1`` seeds is ``nan``. No smoothing here (see :func:`smooth`).
+    are used (``n`` counts them). The std at a step with a single seed is
+    ``nan`` (see :func:`std`). No smoothing here (see :func:`smooth`).
     """
     steps = np.unique(np.concatenate([r.env_step for r in runs]))
     mat = np.full((len(runs), steps.size), np.nan)
@@ -375,7 +382,7 @@ class Cell:
         }
 
 
-def final_cell(runs: Sequence[Run], ddof: int = 1) -> Cell:
+def final_cell(runs: Sequence[Run], ddof: int = DEFAULT_DDOF) -> Cell:
     """Final return (last evaluation of each seed) mean and std over seeds."""
     finals = [r.final_return for r in runs]
     return Cell(
@@ -390,7 +397,7 @@ def final_cell(runs: Sequence[Run], ddof: int = 1) -> Cell:
 
 
 def final_table(
-    grouped: dict[str, dict[str, list[Run]]], variants: Sequence[str], ddof: int = 1
+    grouped: dict[str, dict[str, list[Run]]], variants: Sequence[str], ddof: int = DEFAULT_DDOF
 ) -> dict[str, dict[str, Cell]]:
     """``{task: {variant: Cell}}`` for the given variants (cells without runs absent)."""
     table: dict[str, dict[str, Cell]] = {}
@@ -424,11 +431,15 @@ def _fmt_steps(step: int) -> str:
 
 
 def _std_note(ddof: int) -> str:
-    return (
-        "sample std (ddof=1)"
-        if ddof == 1
-        else f"std with ddof={ddof}" + (" (population std)" if ddof == 0 else "")
-    )
+    """Which std the numbers use, for captions and table notes."""
+    if ddof == 0:
+        return "population std (ddof=0, np.std: the convention of the paper's plotter)"
+    if ddof == 1:
+        return (
+            "sample std (ddof=1), sqrt(n/(n-1)) times the paper's population std "
+            "(1.118x with 5 seeds)"
+        )
+    return f"std with ddof={ddof}"
 
 
 def _table_rows(
@@ -450,7 +461,7 @@ def _table_rows(
 def table2_markdown(
     table: dict[str, dict[str, Cell]],
     variants: Sequence[str] = paper.DISTS,
-    ddof: int = 1,
+    ddof: int = DEFAULT_DDOF,
     decimals: int = 0,
     with_paper: bool = True,
     title: str = "Table 2",
@@ -503,7 +514,7 @@ def _tex_escape(s: str) -> str:
 def table2_latex(
     table: dict[str, dict[str, Cell]],
     variants: Sequence[str] = paper.DISTS,
-    ddof: int = 1,
+    ddof: int = DEFAULT_DDOF,
     decimals: int = 0,
     with_paper: bool = True,
     caption: str | None = None,
@@ -771,7 +782,7 @@ def draw_panel(
     task: str,
     by_variant: dict[str, list[Run]],
     variants: Sequence[str],
-    ddof: int = 1,
+    ddof: int = DEFAULT_DDOF,
     radius: int = 1,
 ) -> list[str]:
     """Draw smoothed mean ± 2 std curves of ``variants`` on ``ax`` (Fig. 1/2 style).
@@ -808,6 +819,14 @@ def draw_panel(
     return notes
 
 
+def figure_note(ddof: int, radius: int) -> str:
+    """Footnote of Fig. 1/2: what the curves and the bands are."""
+    return (
+        f"Mean ± 2 std over seeds; std: {_std_note(ddof)}; "
+        f"curves smoothed by a centred moving average of radius {radius}."
+    )
+
+
 def _save(fig: Any, out: Path, stem: str, formats: Sequence[str]) -> list[Path]:
     paths = []
     for fmt in formats:
@@ -820,11 +839,14 @@ def _save(fig: Any, out: Path, stem: str, formats: Sequence[str]) -> list[Path]:
 def make_figures(
     grouped: dict[str, dict[str, list[Run]]],
     out: Path,
-    ddof: int = 1,
+    ddof: int = DEFAULT_DDOF,
     radius: int = 1,
     formats: Sequence[str] = ("png", "pdf"),
 ) -> tuple[list[Path], list[str]]:
-    """Write Fig. 1 (per task and all tasks) and Fig. 2 (ablations); return paths, notes."""
+    """Write Fig. 1 (per task and all tasks) and Fig. 2 (ablations); return paths, notes.
+
+    Every figure carries a footnote with the band's definition (:func:`figure_note`).
+    """
     import matplotlib
 
     matplotlib.use("Agg")
@@ -843,6 +865,9 @@ def make_figures(
         try:
             draw(axes)
             fig.tight_layout()
+            fig.text(
+                0.5, 0.0, figure_note(ddof, radius), ha="center", va="top", fontsize=6, wrap=True
+            )
             written.extend(_save(fig, out, stem, formats))
         except Exception as exc:  # noqa: BLE001 - a figure must not stop the rest
             warn(f"{stem}: could not be drawn ({type(exc).__name__}: {exc}): skipped")
@@ -927,9 +952,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--ddof",
         type=int,
-        default=1,
+        default=DEFAULT_DDOF,
         choices=(0, 1),
-        help="std estimator: 1 = sample std (default), 0 = population std",
+        help="std estimator: 0 = population std, np.std, as the paper's plotter (default); "
+        "1 = sample std",
     )
     p.add_argument("--smooth-radius", type=int, default=1, help="moving-average radius (1)")
     p.add_argument("--decimals", type=int, default=0, help="decimals in the tables (0)")
@@ -975,7 +1001,8 @@ def run(args: argparse.Namespace) -> list[Path]:
                 args.decimals,
                 with_paper=False,
                 caption=_tex_escape(title)
-                + r": final average return $\pm$ $2$ standard deviations over seeds.",
+                + r": final average return $\pm$ $2$ standard deviations over seeds "
+                + f"({_std_note(args.ddof)}).",
                 label=f"tab:ablation_{task}_{base}".lower(),
             )
         )

@@ -1,6 +1,12 @@
 """Policy distribution families of the SAC-Beta reproduction (paper, Sec. 3 and 4.2)."""
 
-from distributions.beta import SAMPLE_EPS, BetaAD, BetaOMT, NonFiniteGradientError
+from distributions.beta import (
+    SAMPLE_EPS,
+    BetaAD,
+    BetaOMT,
+    InvalidConcentrationError,
+    NonFiniteGradientError,
+)
 from distributions.heads import BETA_ABLATIONS, LOG_CLIP, beta_concentration, gaussian_scale
 from distributions.normal import TanhNormal
 from distributions.registry import FAMILIES, DistOptions, Family, get_family, register
@@ -14,6 +20,7 @@ __all__ = [
     "BetaOMT",
     "DistOptions",
     "Family",
+    "InvalidConcentrationError",
     "NonFiniteGradientError",
     "TanhNormal",
     "beta_concentration",

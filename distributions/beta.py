@@ -13,10 +13,23 @@ how ``rsample`` obtains dz/dalpha and dz/dbeta:
 
 Samples are clamped to ``[1e-7, 1 - 1e-7]`` (paper, Table 3: "Beta sample interval"); a clamped
 sample carries zero gradient.
+
+Non-finite derivatives raise :class:`NonFiniteGradientError`. The one known source is the TFP
+backend with concentrations < 1, which only ``--ablation non_concave`` can produce: TFP
+differentiates its log-space gamma draw as ``RandomGammaGrad(c, g) / g`` with the float32
+g = exp(log g), which TF flushes to 0 below 1.18e-38, giving 0/0 = NaN (the draw itself is fine
+in log space). A z inside the clamp interval needs both gammas of the element that small, so
+both concentrations must be small: per sample, P = 0.03 at alpha = beta = 0.01, 2e-4 at 0.05,
+1e-7 at 0.1, 2e-14 at 0.2 (never with the +1 shift of the default head). The error message then
+names this cause and the workaround ``--ad-backend torch``, whose float64 log-space derivative
+stays finite there. Concentrations that are NaN, infinite or not positive (for TFP: below
+1.18e-38, which TF treats as 0) raise :class:`InvalidConcentrationError` before any sampling,
+in the TFP bridge and the torch backend's CPU kernel (TFP's sampler never returns for inf).
 """
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import numpy as np
@@ -30,7 +43,44 @@ AD_BACKENDS = ("tfp", "torch")
 
 
 class NonFiniteGradientError(FloatingPointError):
-    """Raised when an implicit-reparameterization derivative is NaN or infinite."""
+    """Raised when an implicit-reparameterization derivative is NaN or infinite.
+
+    ``alpha``, ``beta`` and ``z`` are the values at the first offending element and ``wrt``
+    names the offending derivative (``"alpha"`` or ``"beta"``; ``""`` when not known).
+    """
+
+    def __init__(
+        self,
+        message: str,
+        *,
+        alpha: float = math.nan,
+        beta: float = math.nan,
+        z: float = math.nan,
+        wrt: str = "",
+    ) -> None:
+        super().__init__(message)
+        self.alpha, self.beta, self.z, self.wrt = alpha, beta, z, wrt
+
+
+class InvalidConcentrationError(NonFiniteGradientError):
+    """A Beta-AD concentration is not a positive finite number: no draw or derivative exists.
+
+    Raised by the samplers before any work (TFP's gamma sampler never returns for an infinite
+    or NaN concentration). Unclipped heads (``--ablation no_clip``) can overflow exp(x) to
+    inf, and with ``non_concave`` underflow it to 0.
+    """
+
+
+FLOAT32_TINY = float(np.finfo(np.float32).tiny)
+"""Smallest normal float32 (1.18e-38): TF flushes smaller gamma draws and concentrations to 0."""
+
+
+def first_invalid_concentration(conc: np.ndarray, lowest: float) -> str:
+    """Name the first NaN, infinite or < ``lowest`` entry of ``conc`` (all alphas, then betas)."""
+    flat = conc.reshape(-1)
+    i = int(np.flatnonzero(~((flat >= lowest) & (flat < np.inf)))[0])
+    n = flat.shape[0] // 2
+    return f"{'alpha' if i < n else 'beta'}={float(flat[i]):.6g} (element {i % n})"
 
 
 def clamp_sample(z: torch.Tensor) -> torch.Tensor:
@@ -85,13 +135,51 @@ def zero_clamped_and_check(
     mask = _mask_numpy if z.device.type == "cpu" else _mask_torch
     da, db, finite = mask(z, da, db)
     if not finite:
-        bad = (~torch.isfinite(da)) | (~torch.isfinite(db))
-        i = int(bad.flatten().nonzero()[0])
+        bad_a = ~torch.isfinite(da.flatten())
+        bad = bad_a | ~torch.isfinite(db.flatten())
+        i = int(bad.nonzero()[0])
+        wrt = "alpha" if bool(bad_a[i]) else "beta"
+        ai, bi, zi = (float(t.flatten()[i]) for t in (a, b, z))
         raise NonFiniteGradientError(
-            f"non-finite Beta-AD derivative at alpha={a.flatten()[i].item():.6g}, "
-            f"beta={b.flatten()[i].item():.6g}, z={z.flatten()[i].item():.6g}"
+            f"non-finite Beta-AD derivative dz/d{wrt} at alpha={ai:.6g}, beta={bi:.6g}, z={zi:.6g}",
+            alpha=ai,
+            beta=bi,
+            z=zi,
+            wrt=wrt,
         )
     return da, db
+
+
+def explain_non_finite(exc: NonFiniteGradientError, backend: str) -> NonFiniteGradientError:
+    """The error to raise for ``exc`` from ``backend``: with the cause and the workaround.
+
+    For the TFP backend and a concentration < 1 (the known case; see the module docstring) the
+    message names TFP's float32 underflow and ``--ad-backend torch``; otherwise ``exc``.
+    """
+    if backend != "tfp" or type(exc) is not NonFiniteGradientError or not exc.wrt:
+        return exc
+    conc = exc.alpha if exc.wrt == "alpha" else exc.beta
+    where = f"at alpha={exc.alpha:.6g}, beta={exc.beta:.6g}, z={exc.z:.6g}"
+    if not conc < 1.0:
+        return NonFiniteGradientError(
+            f"TFP's gamma sampler returned a non-finite derivative dz/d{exc.wrt} {where}; "
+            "rerun with --ad-backend torch (the same estimator in float64)",
+            alpha=exc.alpha,
+            beta=exc.beta,
+            z=exc.z,
+            wrt=exc.wrt,
+        )
+    return NonFiniteGradientError(
+        f"TFP's gamma sampler returned a NaN derivative dz/d{exc.wrt} for concentration "
+        f"{conc:.3g} ({where}): TFP's gradient RandomGammaGrad(c, g) / g is 0/0 once the "
+        f"float32 gamma draw g underflows below {FLOAT32_TINY:.3g} (per draw: P = 0.42 at "
+        "concentration 0.01, 2e-4 at 0.1; reachable with --ablation non_concave); rerun with "
+        "--ad-backend torch (the same estimator in float64 log space, finite there)",
+        alpha=exc.alpha,
+        beta=exc.beta,
+        z=exc.z,
+        wrt=exc.wrt,
+    )
 
 
 class _BridgeSample(torch.autograd.Function):
@@ -174,7 +262,11 @@ class BetaAD(Beta):
         if not torch.is_grad_enabled():  # e.g. the target and env-step samples: no derivatives
             z, _, _ = sampler(a.detach(), b.detach(), False)
             return clamp_sample(z)
-        return clamp_sample(_BridgeSample.apply(a, b, sampler))
+        try:
+            z = _BridgeSample.apply(a, b, sampler)
+        except NonFiniteGradientError as exc:
+            raise explain_non_finite(exc, self.backend) from None
+        return clamp_sample(z)
 
     def sample(self, sample_shape: torch.Size | tuple[int, ...] = torch.Size()) -> torch.Tensor:
         with torch.no_grad():

@@ -420,6 +420,17 @@ def sample_log_gamma(alpha: torch.Tensor) -> torch.Tensor:
     return boosted + torch.where(small, torch.log1p(-u) / a, torch.zeros_like(a))
 
 
+def _invalid(conc: np.ndarray) -> Exception:
+    """The error for a concentration that is not positive and finite (the numba loop's input)."""
+    from distributions.beta import InvalidConcentrationError, first_invalid_concentration
+
+    return InvalidConcentrationError(
+        f"no Gamma draw for the Beta-AD concentration {first_invalid_concentration(conc, 5e-324)}"
+        ": concentrations must be positive and finite; unclipped heads (--ablation no_clip) "
+        "overflow exp(x) to inf, and with non_concave underflow it to 0"
+    )
+
+
 def _beta_draw(
     a: torch.Tensor, b: torch.Tensor, need_grad: bool, impl: str
 ) -> tuple[torch.Tensor, ...]:
@@ -430,6 +441,8 @@ def _beta_draw(
         # Same draws as the torch code (same RNG calls); the rest fused in one compiled loop,
         # which also keeps MKL's multithreaded log/exp out of the way for these small arrays.
         conc = ab.numpy()
+        if not (conc.min() > 0.0 and conc.max() < math.inf):  # NaN fails both
+            raise _invalid(conc)
         small = conc < 1.0
         boost = bool(small.any())
         g = torch._standard_gamma(torch.from_numpy(np.where(small, conc + 1.0, conc)))
@@ -460,7 +473,9 @@ def sample_beta_with_grads(
     :param b: concentration0, same shape as ``a``.
     :param need_grad: whether to compute the implicit gradients (Figurnov et al. 2018).
     :param impl: see :func:`log_gamma_grad_alpha`.
-    :returns: tensors with the shape, dtype and device of ``a``.
+    :returns: tensors with the shape, dtype and device of ``a``; finite for every positive
+        finite float32 concentration (2e-9 .. 3.4e38 and subnormals, ``tests/test_gamma_ad.py``).
+    :raises InvalidConcentrationError: (numba kernel) a concentration is 0, negative, inf or NaN.
     """
     z, da, db, _, _ = _beta_draw(a, b, need_grad, impl)
     out = tuple(None if t is None else t.reshape(a.shape).to(a.dtype) for t in (z, da, db))

@@ -2,9 +2,11 @@
 
 A :class:`Family` says how to turn the actor's two raw outputs into an element-wise
 ``torch.distributions.Distribution``, how a sample becomes the policy's action, which point is
-the deterministic evaluation action (the distribution mean, paper Sec. 4.2), and how the
-Tianshou policy bounds the action before it reaches the environment. Adding a family is one
-:func:`register` call.
+the deterministic evaluation action ("the distribution mean", paper Sec. 4.2: the mean of the
+Beta and Normal families; for TanhNormal, as in Tianshou's SAC, tanh of the Gaussian mean,
+which is the *median* of the squashed distribution, neither its mean nor its mode), and how
+the Tianshou policy bounds the action before it reaches the environment. Adding a family is
+one :func:`register` call.
 """
 
 from __future__ import annotations
@@ -36,7 +38,8 @@ class Family:
 
     :param make: (raw1, raw2, options) -> element-wise distribution over the sample space.
     :param to_action: sample -> policy action (before Tianshou's bounding and scaling).
-    :param eval_action: distribution -> deterministic evaluation action in sample space.
+    :param eval_action: distribution -> deterministic evaluation action in sample space
+        (``d.mean``; ``d.median`` = tanh(loc) for TanhNormal).
     :param action_bound_method: Tianshou's bounding of the action sent to the environment.
     :param log_abs_det: per-dimension log |d action / d sample| of an affine ``to_action``;
         added (negated) to log pi only with ``--log-prob-jacobian``.
@@ -85,6 +88,11 @@ def _mean(d: Distribution) -> torch.Tensor:
     return d.mean
 
 
+def _median(d: Distribution) -> torch.Tensor:
+    """TanhNormal's tanh(loc): Tianshou's SAC evaluation action (the median, not the mode)."""
+    return d.median  # type: ignore[attr-defined]
+
+
 def _make_beta_omt(r1: torch.Tensor, r2: torch.Tensor, o: DistOptions) -> Distribution:
     return BetaOMT(beta_concentration(r1, o.ablation), beta_concentration(r2, o.ablation))
 
@@ -126,7 +134,7 @@ register(
         "tanh_normal",
         _make_tanh_normal,
         _identity,
-        lambda d: d.mode,
+        _median,
         None,
         description="tanh-squashed Normal (Tianshou's SAC)",
     )

@@ -55,6 +55,8 @@ from typing import Any
 import numpy as np
 import torch
 
+from distributions.beta import FLOAT32_TINY, InvalidConcentrationError, first_invalid_concentration
+
 _STATE: dict[str, Any] = {}
 
 
@@ -276,12 +278,22 @@ def sample_beta_with_grads(
     :param need_grad: whether to compute the implicit gradients.
     :param seed: optional explicit int32 seed pair (default: drawn from torch).
     :returns: tensors with the shape, dtype and device of ``a`` (computed in float32 by TF).
+    :raises InvalidConcentrationError: a concentration is NaN, infinite or below float32's
+        smallest normal number (TF's sampler would not return, or return NaN).
     """
     fns = _compiled()
     if seed is None:
         seed = draw_seed()
     shape, device = a.shape, a.device
     ab = _stacked(a, b)
+    if not (ab.min() >= FLOAT32_TINY and ab.max() < np.inf):  # NaN fails both
+        raise InvalidConcentrationError(
+            "TFP's gamma sampler cannot draw Beta-AD samples at "
+            f"{first_invalid_concentration(ab, FLOAT32_TINY)}: it never returns for an inf or "
+            f"NaN concentration and gives NaN for one below {FLOAT32_TINY:.3g} (float32's "
+            "smallest normal number); unclipped heads (--ablation no_clip) overflow exp(x) to "
+            "inf, and with non_concave underflow it to 0"
+        )
     sample, sample_and_grads = fns["bridge"].callers(ab.shape[1])
     if not need_grad:
         z = sample(ab, np.asarray(seed, np.int32))

@@ -51,7 +51,8 @@ class FamilySACPolicy(SACPolicy):
     the Beta families this is the density of z in (0, 1), as in the paper's code; with
     ``log_prob_jacobian`` the affine map a = 2z - 1 contributes -A log 2 (a constant that
     changes the entropy bonus, and so the return, in episodic tasks). Deterministic evaluation
-    uses the family's ``eval_action`` (the distribution mean, paper Sec. 4.2).
+    uses the family's ``eval_action`` (paper Sec. 4.2: the distribution mean; for TanhNormal
+    tanh of the Gaussian mean, the squashed distribution's median, as Tianshou's SAC).
     """
 
     def __init__(

@@ -151,8 +151,74 @@ def test_tanh_normal_log_prob_and_shapes() -> None:
         1 - y.numpy() ** 2 + np.finfo(np.float32).eps
     )
     np.testing.assert_allclose(d.log_prob(y).detach().numpy(), expected, rtol=1e-4, atol=1e-3)
-    torch.testing.assert_close(d.mode, torch.tanh(loc))
+    torch.testing.assert_close(d.median, torch.tanh(loc))
     assert d.expand(torch.Size([2, 5, 3])).rsample().shape == (2, 5, 3)
+
+
+def _tanh_normal_grid_argmax(loc: float, scale: float, n: int = 2_000_001) -> float:
+    """Argmax over a fine grid of y's density N(atanh y; loc, scale) / (1 - y^2) (scipy)."""
+    y = np.linspace(-1.0, 1.0, n)[1:-1]
+    return float(y[np.argmax(st.norm.logpdf(np.arctanh(y), loc, scale) - np.log1p(-y * y))])
+
+
+def test_tanh_normal_median_is_tanh_loc() -> None:
+    """tanh(loc) is y's median: the Normal CDF at atanh(median) is 1/2, and so is the MC rate."""
+    loc = torch.tensor([1.0, -0.3, 0.0, 2.5], dtype=torch.float64)
+    scale = torch.tensor([0.5, 2.0, 0.1, 1.0], dtype=torch.float64)
+    d = TanhNormal(loc, scale)
+    med = d.median
+    torch.testing.assert_close(med, torch.tanh(loc))
+    cdf = st.norm.cdf(np.arctanh(med.numpy()), loc.numpy(), scale.numpy())
+    np.testing.assert_allclose(cdf, 0.5, atol=1e-12)
+    torch.manual_seed(0)
+    below = (d.sample((100_000,)) < med).double().mean(0).numpy()
+    np.testing.assert_allclose(below, 0.5, atol=4 * 0.5 / np.sqrt(100_000))
+
+
+@pytest.mark.parametrize(
+    ("loc", "scale"),
+    [(1.0, 0.5), (-1.0, 0.5), (0.0, 0.3), (0.7, 0.2), (-2.0, 0.4), (0.3, 0.9), (0.0, 0.8)],
+)
+def test_tanh_normal_mode_is_the_density_argmax(loc: float, scale: float) -> None:
+    """The mode is the argmax of y's density (grid reference), not tanh(loc)."""
+    mode = float(TanhNormal(torch.tensor([loc]), torch.tensor([scale])).mode)
+    ref = _tanh_normal_grid_argmax(loc, scale)
+    if loc == 0.0 and scale > 2**-0.5:  # two equal modes (y = 0 is a minimum): positive one
+        ref = abs(ref)
+    assert mode == pytest.approx(ref, abs=2e-6)
+
+
+def test_tanh_normal_mode_differs_from_median() -> None:
+    """At loc = 1, scale = 0.5 the peak is at 0.895, tanh(loc) = 0.762 (issue #11)."""
+    d = TanhNormal(torch.tensor([1.0]), torch.tensor([0.5]))
+    assert float(d.mode) == pytest.approx(0.895219, abs=1e-6)
+    assert float(d.median) == pytest.approx(0.761594, abs=1e-6)
+    # bimodal for scale > 1/sqrt(2): the global peak lies on loc's side, near +-1 here
+    wide = TanhNormal(torch.tensor([0.3, -0.3]), torch.tensor([2.0, 2.0])).mode
+    assert float(wide[0]) > 0.999 and float(wide[1]) < -0.999
+
+
+def test_tanh_normal_eval_action_is_the_median() -> None:
+    """The registry's evaluation action for tanh_normal is tanh(loc) (Tianshou), named median."""
+    fam = get_family("tanh_normal")
+    d = fam.make(torch.ones(2, 3), torch.full((2, 3), float(np.log(0.5))), DistOptions())
+    torch.testing.assert_close(fam.eval_action(d), torch.tanh(torch.ones(2, 3)))
+    torch.testing.assert_close(fam.eval_action(d), d.median)
+    assert not torch.allclose(fam.eval_action(d), d.mode)
+
+
+def test_tanh_normal_log_prob_validates_support() -> None:
+    """With validate_args, a value outside [-1, 1] raises like torch's distributions."""
+    d = TanhNormal(torch.zeros(3), torch.ones(3), validate_args=True)
+    with pytest.raises(ValueError, match="support"):
+        d.log_prob(torch.tensor([0.5, 1.5, 0.0]))
+    with pytest.raises(ValueError, match="support"):
+        d.log_prob(torch.tensor([-1.0001, 0.0, 0.0]))
+    assert torch.isfinite(d.log_prob(torch.tensor([-1.0, 0.0, 1.0]))).all()  # closed interval
+    y = d.rsample()
+    assert torch.isfinite(d.log_prob(y)).all()  # the cached pre-tanh path is validated too
+    lax = TanhNormal(torch.zeros(3), torch.ones(3), validate_args=False)
+    assert torch.isnan(lax.log_prob(torch.tensor([0.5, 1.5, 0.0])))[1]  # unchecked: NaN
 
 
 def test_concentration_heads_give_intended_ranges() -> None:

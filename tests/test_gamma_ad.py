@@ -21,7 +21,7 @@ import scipy.stats as st
 import torch
 
 from distributions import gamma_ad
-from distributions.beta import SAMPLE_EPS, BetaAD
+from distributions.beta import SAMPLE_EPS, BetaAD, InvalidConcentrationError
 
 ROOT = Path(__file__).resolve().parent.parent
 IMPLS = ["numba", "torch"]
@@ -215,3 +215,47 @@ def test_betaad_torch_backend_mc_gradient_unbiased(f: str) -> None:
     for g, exact in ((a.grad, exact_a), (b.grad, exact_b)):
         mc, se = g.mean().item(), g.std().item() / np.sqrt(n)
         assert abs(mc - exact) < 4 * se, (f, mc, exact, se)
+
+
+# Concentrations the Beta ablations can reach (distributions/heads.py): non_concave down to
+# e^-20 = 2.1e-9 (and, with no_clip, subnormal), no_clip up to float32's largest (3.4e38).
+EXTREME = [
+    (2.1e-9, 2.1e-9),
+    (1e-6, 1e-6),
+    (0.005, 0.005),
+    (0.05, 0.01),
+    (2.1e-9, 7.39),
+    (1e-40, 1e-40),
+    (3e38, 3e38),
+    (3e38, 1.0),
+    (1e6, 0.005),
+]
+
+
+@pytest.mark.parametrize("impl", IMPLS)
+def test_finite_at_extreme_ablation_concentrations(impl: str) -> None:
+    """Where TFP's float32 derivative is NaN (tests/test_tfp_bridge.py), ours stays finite."""
+    torch.manual_seed(0)
+    a = torch.tensor([p[0] for p in EXTREME]).repeat_interleave(512)
+    b = torch.tensor([p[1] for p in EXTREME]).repeat_interleave(512)
+    z, da, db = gamma_ad.sample_beta_with_grads(a, b, True, impl=impl)
+    assert torch.isfinite(z).all() and torch.isfinite(da).all() and torch.isfinite(db).all()
+    assert ((z >= 0) & (z <= 1)).all()
+
+
+def test_betaad_torch_backend_finite_gradient_at_small_concentrations() -> None:
+    torch.manual_seed(0)
+    a = torch.full((4096,), 0.005, requires_grad=True)
+    b = torch.full((4096,), 0.003, requires_grad=True)
+    BetaAD(a, b, backend="torch").rsample().sum().backward()
+    assert torch.isfinite(a.grad).all() and torch.isfinite(b.grad).all()
+    assert (a.grad != 0).any()
+
+
+@pytest.mark.parametrize("bad", [0.0, float("inf"), float("nan")])
+def test_invalid_concentration_raises(bad: float) -> None:
+    """0 (exp underflow with no_clip non_concave), inf, NaN: one clear error, not a crash."""
+    a = torch.full((3,), 2.0)
+    a[1] = bad
+    with pytest.raises(InvalidConcentrationError, match=r"alpha=.* \(element 1\).*no_clip"):
+        gamma_ad.sample_beta_with_grads(a, torch.full((3,), 2.0), True, impl="numba")

@@ -27,7 +27,7 @@ PROGRESS_COLUMNS = importlib.import_module("harness.io").PROGRESS_COLUMNS
 
 HEADER = ",".join(PROGRESS_COLUMNS)
 STEPS = list(range(10_000, 55_000, 5_000))  # 9 evaluations: 10k (after warm-up) .. 50k
-OFFSETS = [-200.0, -100.0, 0.0, 100.0, 200.0]  # seeds 0..4: mean 0, sample std 158.11
+OFFSETS = [-200.0, -100.0, 0.0, 100.0, 200.0]  # seeds 0..4: mean 0, std 141.42 (ddof=0)
 SAMPLE_STD = math.sqrt(sum(o * o for o in OFFSETS) / (len(OFFSETS) - 1))
 POP_STD = math.sqrt(sum(o * o for o in OFFSETS) / len(OFFSETS))
 
@@ -155,8 +155,9 @@ def test_aggregate_curve_aligns_seeds_and_uses_available_ones(tmp_path: Path) ->
     np.testing.assert_array_equal(c.n, [3] * 4 + [2] * 5)
     np.testing.assert_allclose(c.mean[:4], 30.0)
     np.testing.assert_allclose(c.mean[4:], 15.0)
-    np.testing.assert_allclose(c.std[0], np.std([10, 20, 60], ddof=1))
-    np.testing.assert_allclose(c.std[-1], np.std([10, 20], ddof=1))
+    np.testing.assert_allclose(c.std[0], np.std([10, 20, 60]))  # default: ddof=0
+    np.testing.assert_allclose(c.std[-1], np.std([10, 20]))
+    np.testing.assert_allclose(plot.aggregate_curve(runs, 1).std[0], np.std([10, 20, 60], ddof=1))
     assert c.seed_ends == {2: STEPS[3]}
     assert c.drop_step() == STEPS[4]
     label = plot.curve_label("beta_omt-no_clip", c)
@@ -166,8 +167,38 @@ def test_aggregate_curve_aligns_seeds_and_uses_available_ones(tmp_path: Path) ->
 def test_std_ddof_and_single_seed() -> None:
     assert plot.std([1.0, 3.0], 1) == pytest.approx(math.sqrt(2.0))
     assert plot.std([1.0, 3.0], 0) == pytest.approx(1.0)
+    assert plot.std([1.0, 3.0]) == pytest.approx(1.0)  # default: the paper's np.std
     assert math.isnan(plot.std([1.0], 1))
-    assert plot.std([1.0], 0) == 0.0
+    assert math.isnan(plot.std([1.0], 0))  # one seed: no spread, either way
+
+
+def test_default_std_is_the_papers_population_std(tmp_path: Path) -> None:
+    """Default ddof=0 (np.std, the authors' plotter); --ddof 1 on request; both say so."""
+    assert plot.build_parser().parse_args([]).ddof == 0
+    assert plot.build_parser().parse_args(["--ddof", "1"]).ddof == 1
+    root = tmp_path / "r"
+    for seed, off in enumerate(OFFSETS):
+        write_run(root, "Ant-v4", "beta_ad", seed, STEPS, [1000.0 + off] * len(STEPS))
+    cell = plot.final_table(plot.group_runs(plot.discover_runs(root)), paper.DISTS)["Ant-v4"]
+    assert cell["beta_ad"].two_std == pytest.approx(2 * POP_STD)
+    assert SAMPLE_STD / POP_STD == pytest.approx(1.118, abs=1e-3)
+    for ddof, value, note in (
+        (0, 2 * POP_STD, "population std (ddof=0, np.std: the convention of the paper's"),
+        (1, 2 * SAMPLE_STD, "sample std (ddof=1), sqrt(n/(n-1)) times"),
+    ):
+        out = tmp_path / f"o{ddof}"
+        argv = ["--root", str(root), "--out", str(out), "--no-aggregate", "--formats", "png"]
+        extra = [] if ddof == 0 else ["--ddof", "1"]  # ddof 0: the default
+        with pytest.warns(plot.PlotWarning):  # only Ant-v4/beta_ad: other panels left out
+            plot.run(plot.build_parser().parse_args(argv + extra))
+        t2 = json.loads((out / "table2.json").read_text())
+        assert t2["ddof"] == ddof and note in t2["std"]
+        ours = t2["tasks"]["Ant-v4"]["beta_ad"]["ours"]
+        assert ours["two_std"] == pytest.approx(value)
+        assert f"1000 ± {value:.0f}" in (out / "table2.md").read_text()
+        assert note in (out / "table2.md").read_text()
+        assert note in (out / "table2.tex").read_text()
+    assert "ddof=0" in plot.figure_note(0, 1) and "radius 1" in plot.figure_note(0, 1)
 
 
 # --------------------------------------------------------------------- Table 2
@@ -182,12 +213,12 @@ def test_table2_numbers_bold_and_seed_counts(full_root: Path) -> None:
             assert cell.n == 5
             assert cell.min_step == STEPS[-1]
             assert cell.mean == pytest.approx(final)
-            assert cell.two_std == pytest.approx(2 * SAMPLE_STD)
+            assert cell.two_std == pytest.approx(2 * POP_STD)
         assert plot.best_variants(table[task]) == {BEST[task]}
 
     md = plot.table2_markdown(table)
-    two_std = f"{2 * SAMPLE_STD:.0f}"  # 316
-    assert two_std == "316"
+    two_std = f"{2 * POP_STD:.0f}"  # 283 (ddof=0; 316 with ddof=1)
+    assert two_std == "283"
     lines = {ln.split("|")[1].strip(): ln for ln in md.splitlines() if ln.startswith("| ")}
     for task, row in FINAL.items():
         cells = [c.strip() for c in lines[task].strip().strip("|").split("|")]
@@ -202,16 +233,16 @@ def test_table2_numbers_bold_and_seed_counts(full_root: Path) -> None:
             p = paper.TABLE2[task][dist]
             pv = f"{p.mean:.0f} ± {p.two_std:.0f}"
             assert theirs == (f"**{pv}**" if paper.TABLE2_BOLD[task] == dist else pv)
-    assert "sample std (ddof=1)" in md
+    assert "population std (ddof=0" in md
     assert "5456 ± 260" in md and "12198 ± 1054" in md and "-3000 ± 3" in md
 
     tex = plot.table2_latex(table)
-    assert r"$\mathbf{5500} \pm \mathbf{316}$" in tex  # Ant-v4, beta_omt ours
+    assert r"$\mathbf{5500} \pm \mathbf{283}$" in tex  # Ant-v4, beta_omt ours
     assert r"$\mathbf{5456} \pm \mathbf{260}$" in tex  # Ant-v4, beta_omt paper
-    assert r"$5000 \pm 316$ {\scriptsize (5, 50k)}" in tex
+    assert r"$5000 \pm 283$ {\scriptsize (5, 50k)}" in tex
 
-    table0 = plot.final_table(grouped, paper.DISTS, ddof=0)
-    assert table0["Ant-v4"]["beta_ad"].two_std == pytest.approx(2 * POP_STD)
+    table1 = plot.final_table(grouped, paper.DISTS, ddof=1)
+    assert table1["Ant-v4"]["beta_ad"].two_std == pytest.approx(2 * SAMPLE_STD)
 
 
 def test_table2_counts_partial_cells(tmp_path: Path) -> None:
@@ -224,7 +255,7 @@ def test_table2_counts_partial_cells(tmp_path: Path) -> None:
     assert (cell.n, cell.min_step, cell.mean) == (2, STEPS[4], 200.0)
     assert cell.statuses == ["finished", "unfinished"]
     md = plot.table2_markdown({"Hopper-v4": {"beta_ad": cell}})
-    assert f"**200 ± {2 * np.std([100, 300], ddof=1):.0f}** (n=2, 30k)" in md
+    assert f"**200 ± {2 * np.std([100, 300]):.0f}** (n=2, 30k)" in md
     one = plot.final_cell(grouped["Hopper-v4"]["beta_ad"][:1])
     assert "100 ± -" in plot.table2_markdown({"Hopper-v4": {"beta_ad": one}})
 
@@ -318,10 +349,11 @@ def test_cli_writes_every_file(full_root: Path, tmp_path: Path) -> None:
     t2 = json.loads((out / "table2.json").read_text())
     cell = t2["tasks"]["Walker2d-v4"]["beta_ad"]
     assert cell["ours"]["n_seeds"] == 5 and cell["bold"] is True
-    assert cell["ours"]["two_std"] == pytest.approx(2 * SAMPLE_STD)
+    assert cell["ours"]["two_std"] == pytest.approx(2 * POP_STD)
     assert cell["paper"] == {"mean": 4523.0, "two_std": 409.0}
     abl = (out / "table_ablation.md").read_text()
-    assert "**5500 ± 316** (n=5, 50k)" in abl and "1000 ± 316 (n=5, 50k)" in abl
+    assert "**5500 ± 283** (n=5, 50k)" in abl and "1000 ± 283 (n=5, 50k)" in abl
+    assert "population std (ddof=0" in (out / "table_ablation.tex").read_text()
     agg = json.loads((out / "aggregate.json").read_text())
     assert agg["bootstrap"]["reps"] == 100
     assert "Table 2" in proc.stdout
@@ -389,7 +421,7 @@ def test_partial_missing_malformed_runs_warn_but_do_not_crash(tmp_path: Path) ->
     assert tn["n_seeds"] == 2 and tn["final_env_steps"] == [50000, 50000]
     assert tn["statuses"] == ["finished", "unfinished"]
     abl = (out / "table_ablation.md").read_text()
-    assert "2 ± 2 (n=3, 30k)" in abl  # mean(1, 2, 3) = 2, 2 * std = 2
+    assert "2 ± 2 (n=3, 30k)" in abl  # mean(1, 2, 3) = 2, 2 * std = 1.63
     assert "1 diverged, 1 finished, 1 unfinished" in abl
     notes = (out / "notes.txt").read_text()
     assert "seed 0 ends at env_step 30000" in notes

@@ -11,7 +11,10 @@ selector off, so it runs the same sampler. The checks are:
    exposed, dz/da = z (1 - z) RandomGammaGrad(a, g1) / g1 computed separately in eager TF, and
    both equal the exact derivative (mpmath) to float32 accuracy;
 3. the draws follow the Beta law (KS against scipy, fixed seeds);
-4. the autograd wrapper: NaN/inf derivatives raise, clamped samples get zero gradient.
+4. the autograd wrapper: NaN/inf derivatives raise, clamped samples get zero gradient;
+5. small concentrations (``--ablation non_concave``): TFP's NaN derivative is the float32
+   underflow of the gamma draw, and the error names it and ``--ad-backend torch``; huge ones
+   (``no_clip``) stay finite; invalid ones (inf, NaN, 0, subnormal) raise before TF runs.
 """
 
 from __future__ import annotations
@@ -26,7 +29,10 @@ pytest.importorskip("tensorflow_probability")
 
 from distributions import tfp_bridge  # noqa: E402
 from distributions.beta import (  # noqa: E402
+    FLOAT32_TINY,
     SAMPLE_EPS,
+    BetaAD,
+    InvalidConcentrationError,
     NonFiniteGradientError,
     _BridgeSample,
     _mask_numpy,
@@ -246,3 +252,81 @@ def test_clamped_samples_get_zero_gradient() -> None:
     out.sum().backward()
     assert a.grad.tolist() == [0.0, 5.0, 0.0, 5.0] and b.grad.tolist() == [0.0, -2.0, 0.0, -2.0]
     # Real TFP draws in the clamp region: tests/test_distributions.py (both Beta classes).
+
+
+# ------------------------------------------- small concentrations (--ablation non_concave)
+
+
+def test_tfp_nan_derivative_is_the_float32_gamma_underflow() -> None:
+    """TFP's dz/da is NaN exactly where the float32 gamma draw g1 underflows below 1.18e-38.
+
+    TFP differentiates log g as RandomGammaGrad(a, g) / g with g = exp(log g) in float32, which
+    TF flushes to 0 below the smallest normal number: 0/0. This is the cause the error names.
+    """
+    a = np.full(20_000, 0.003, np.float32)
+    out = tfp_bridge.sample_beta_with_gammas(a, a, SEEDS[0], compiled=True)
+    nan_a = ~np.isfinite(out["dz_da"])
+    underflow = np.exp(out["log_g1"].astype(np.float64)) < FLOAT32_TINY
+    assert 0.5 < nan_a.mean() < 0.95 and np.array_equal(nan_a, underflow)
+    assert np.isfinite(out["z"]).all() and np.isfinite(out["log_g1"]).all()  # log space: fine
+
+
+def test_small_concentrations_raise_naming_cause_and_torch_backend() -> None:
+    """alpha = beta = 0.005 (reachable with non_concave): the error says why and what to do."""
+    torch.manual_seed(0)
+    a = torch.full((4096,), 0.005, requires_grad=True)
+    with pytest.raises(NonFiniteGradientError) as err:
+        BetaAD(a, a, backend="tfp").rsample()
+    msg = str(err.value)
+    assert "TFP's gamma sampler returned a NaN derivative" in msg
+    assert "concentration 0.005" in msg and "underflows below 1.18e-38" in msg
+    assert "--ablation non_concave" in msg and "--ad-backend torch" in msg
+    assert err.value.wrt in ("alpha", "beta") and err.value.alpha == pytest.approx(0.005)
+    # the same draws with the torch backend are finite
+    torch.manual_seed(0)
+    BetaAD(a, a, backend="torch").rsample().sum().backward()
+    assert torch.isfinite(a.grad).all()
+
+
+def test_explained_error_from_a_fake_tfp_sampler(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Unit level (no TF): a NaN derivative at concentration 0.004 from the "tfp" sampler."""
+    from distributions import beta as beta_mod
+
+    z, da = torch.tensor([0.3, 0.4]), torch.tensor([1.0, float("nan")])
+    monkeypatch.setattr(beta_mod, "_sampler_for", lambda backend: _fake_sampler(z, da, da))
+    a = torch.tensor([2.0, 0.004], requires_grad=True)
+    b = torch.tensor([2.0, 0.01], requires_grad=True)
+    with pytest.raises(NonFiniteGradientError, match=r"concentration 0\.004 .*--ad-backend torch"):
+        BetaAD(a, b, backend="tfp").rsample()
+    big = torch.tensor([2.0, 3.0], requires_grad=True)  # no known cause: still the workaround
+    with pytest.raises(NonFiniteGradientError, match="non-finite derivative.*--ad-backend torch"):
+        BetaAD(big, big, backend="tfp").rsample()
+    with pytest.raises(NonFiniteGradientError, match="^non-finite Beta-AD derivative dz/dalpha"):
+        BetaAD(a, b, backend="torch").rsample()  # other backends: the plain message
+
+
+def test_huge_concentrations_stay_finite() -> None:
+    """--ablation no_clip can reach float32's largest concentrations: TFP stays finite there."""
+    for a_, b_ in ((3e38, 3e38), (1e20, 1e20), (1e6, 1e6), (1e9, 1.0)):
+        a = torch.full((64,), a_, requires_grad=True)
+        b = torch.full((64,), b_, requires_grad=True)
+        BetaAD(a, b, backend="tfp").rsample().sum().backward()
+        assert torch.isfinite(a.grad).all() and torch.isfinite(b.grad).all()
+
+
+@pytest.mark.parametrize("bad", [float("inf"), float("nan"), 0.0, 1e-40, -1.0])
+@pytest.mark.parametrize("need_grad", [False, True])
+def test_invalid_concentrations_raise_before_tf(
+    bad: float, need_grad: bool, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """inf/NaN (TF's sampler never returns), 0 and subnormals (NaN): a clear error, no TF call."""
+
+    class NoTF:
+        def callers(self, n: int) -> None:
+            raise AssertionError("TF was called with an invalid concentration")
+
+    monkeypatch.setattr(tfp_bridge, "_compiled", lambda: {"bridge": NoTF()})
+    a, b = torch.full((2, 3), 2.0), torch.full((2, 3), 2.0)
+    b[1, 2] = bad
+    with pytest.raises(InvalidConcentrationError, match=r"at beta=.* \(element 5\).*no_clip"):
+        tfp_bridge.sample_beta_with_grads(a, b, need_grad)
