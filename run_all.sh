@@ -2,7 +2,7 @@
 # Run the paper's experiment grid (Fig. 1 / Table 2: 4 tasks x 4 dists x 5 seeds)
 # or, with --ablation, the SAC-Beta-OMT ablation on Ant-v4 (Fig. 2), by calling
 # mujoco_sac.py once per run. All logic lives in sweep.py; see
-# `bash run_all.sh --help` and docs/sweep_and_plots.md.
+# `bash run_all.sh --help` and docs/sweep.md.
 #
 # Examples:
 #   bash run_all.sh                                   # full grid, 80 runs

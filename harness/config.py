@@ -6,6 +6,7 @@ Validation turns bad input into :class:`UsageError` (one line, exit code 2, no t
 from __future__ import annotations
 
 import argparse
+import math
 import os
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
@@ -216,9 +217,27 @@ def validate(cfg: Config) -> Config:
     }
     for flag, value in positive.items():
         _require(value > 0, f"{flag} must be positive, got {value}")
+    finite = {
+        "--actor-lr": cfg.actor_lr,
+        "--critic-lr": cfg.critic_lr,
+        "--alpha-lr": cfg.alpha_lr,
+        "--alpha": cfg.alpha,
+        "--target-entropy": 0.0 if cfg.target_entropy is None else cfg.target_entropy,
+    }
+    for flag, value in finite.items():
+        _require(math.isfinite(value), f"{flag} must be finite, got {value}")
+    _require(
+        cfg.updates_per_step >= 1 and cfg.updates_per_step == round(cfg.updates_per_step),
+        f"--updates-per-step must be a whole number >= 1 (one env step is collected at a time), "
+        f"got {cfg.updates_per_step}",
+    )
     _require(all(h > 0 for h in cfg.hidden_sizes), "--hidden-sizes must be positive")
     _require(cfg.start_steps >= 0, f"--start-steps must be >= 0, got {cfg.start_steps}")
-    _require(cfg.threads >= 0, f"--threads must be >= 0, got {cfg.threads}")
+    cores = os.cpu_count() or 1
+    _require(
+        0 <= cfg.threads <= cores,
+        f"--threads must be in [0, {cores}] (0: all cores), got {cfg.threads}",
+    )
     _require(0 <= cfg.seed <= SEED_MAX, f"--seed must be in [0, {SEED_MAX}], got {cfg.seed}")
     _require(
         not (cfg.reference_update and cfg.fused_adam),
@@ -232,13 +251,14 @@ def validate(cfg: Config) -> Config:
     _require(0.0 < cfg.tau <= 1.0, f"--tau must be in (0, 1], got {cfg.tau}")
     _require(cfg.alpha >= 0.0, f"--alpha must be >= 0, got {cfg.alpha}")
     _require(not (cfg.resume and cfg.overwrite), "--resume and --overwrite exclude each other")
-    _check_task(cfg.task)
+    obs_dim, act_dim = _check_task(cfg.task)
+    _check_buffer_memory(cfg.buffer_size, obs_dim, act_dim)
     _check_device(cfg.device)
     return cfg
 
 
-def _check_task(task: str) -> None:
-    """The task exists and has a continuous (``Box``) action space."""
+def _check_task(task: str) -> tuple[int, int]:
+    """The task exists and has a continuous (``Box``) action space; its (obs, action) sizes."""
     import warnings
 
     import gymnasium as gym
@@ -250,12 +270,30 @@ def _check_task(task: str) -> None:
             env = gym.make(task)
     except Exception as exc:  # noqa: BLE001 - any failure to build the env is bad input
         raise UsageError(f"cannot make task {task!r}: {type(exc).__name__}: {exc}") from None
-    space = env.action_space
+    space, obs_space = env.action_space, env.observation_space
     env.close()
     _require(
         isinstance(space, gym.spaces.Box),
         f"task {task!r} has a {type(space).__name__} action space; SAC here needs a continuous "
         "(Box) action space",
+    )
+    obs_dim = math.prod(obs_space.shape) if obs_space.shape else 1
+    return int(obs_dim), int(math.prod(space.shape))
+
+
+def _check_buffer_memory(size: int, obs_dim: int, act_dim: int) -> None:
+    """Refuse a replay buffer larger than this machine's memory (Tianshou allocates it whole:
+    obs, obs_next, act as float64 plus reward, flags and index arrays, ~8 bytes a value)."""
+    per_transition = 8 * (2 * obs_dim + act_dim + 6)
+    try:
+        memory = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+    except (ValueError, OSError, AttributeError):
+        return
+    need = size * per_transition
+    _require(
+        need <= memory,
+        f"--buffer-size {size} needs about {need / 2**30:.3g} GiB, more than this machine's "
+        f"{memory / 2**30:.3g} GiB",
     )
 
 

@@ -102,6 +102,11 @@ BAD_INPUT = [
     (["--batch-size", "1e-3"], "invalid integer value: '1e-3'"),
     (["--buffer-size", "inf"], "invalid integer value: 'inf'"),
     (["--reference-update", "--fused-adam"], "--fused-adam applies to the default update"),
+    (["--alpha", "inf"], "--alpha must be finite"),
+    (["--auto-alpha", "--target-entropy", "nan"], "--target-entropy must be finite"),
+    (["--buffer-size", "1e18"], "more than this machine's"),
+    (["--updates-per-step", "0.2"], "--updates-per-step must be a whole number >= 1"),
+    (["--threads", "100000"], "--threads must be in [0, "),
 ]
 
 
