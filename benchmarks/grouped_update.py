@@ -1,0 +1,210 @@
+#!/usr/bin/env python
+"""Per-run gradient-update time of grouped runs (issue #10) against FastSAC's single update.
+
+    python benchmarks/grouped_update.py                 # K = 1, 2, 5, 10; beta_omt; 256x256
+    python benchmarks/grouped_update.py --ks 1 5 --reps 3 --updates 10
+    python benchmarks/grouped_update.py --quick         # smoke test, a few seconds
+
+What is timed: ``--updates`` consecutive gradient updates (mini-batch gathering included) of
+FastSAC (``harness.fast_sac.FastSAC.update``, the CLI's default) and of a
+:class:`harness.grouped.GroupedSAC` of K members (``gather_batch`` + ``update``), Hopper's
+dimensions (obs 11, action 3), batch 256, the paper's 256x256 networks, fp32, one thread, from
+a replay buffer of random transitions. Grouped modes: ``shared`` (the default: one noise draw
+for all members), ``per_member`` (a generator per member, distribution calls looped over K)
+and ``shared-batched`` (``exact_narrow_layers=False``: the critics' one-output layer as one
+``baddbmm``, not bitwise per member, to show what the exact layers cost).
+
+Measurements are interleaved: every repetition times every configuration once, in an order
+rotated by one per repetition, so load changes hit all alike; the table gives the median over
+``--reps`` repetitions of the time per update and per run (update time / K) and the per-run
+speed-up over FastSAC. The machine's load average (``os.getloadavg()``) is printed before and
+after: on a shared machine the absolute numbers move, the ratios less.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import statistics
+import sys
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parent.parent
+if str(ROOT) not in sys.path:
+    sys.path.insert(0, str(ROOT))
+os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "3")
+
+import gymnasium as gym  # noqa: E402
+import torch  # noqa: E402
+from tianshou.data import Batch, ReplayBuffer  # noqa: E402
+from tianshou.utils.torch_utils import policy_within_training_step  # noqa: E402
+
+from harness.config import Config  # noqa: E402
+from harness.envs import EnvBundle  # noqa: E402
+from harness.grouped import GroupedSAC, gather_batch  # noqa: E402
+from harness.run import build_algorithm  # noqa: E402
+from harness.seeding import seed_everything  # noqa: E402
+
+OBS_DIM, ACT_DIM = 11, 3
+"""Hopper-v4's observation and action dimensions."""
+
+CPU = torch.device("cpu")
+
+
+def spaces_only() -> EnvBundle:
+    """An ``EnvBundle`` with Hopper's spaces and no environments (``build_algorithm`` reads
+    only the spaces)."""
+    obs = gym.spaces.Box(-np.inf, np.inf, (OBS_DIM,), np.float64)
+    act = gym.spaces.Box(-1.0, 1.0, (ACT_DIM,), np.float32)
+    return EnvBundle(None, None, obs, act, "none")
+
+
+def random_buffer(n: int, seed: int = 0) -> ReplayBuffer:
+    """``n`` random transitions (Gaussian observations and rewards, uniform actions, 1 % ends)."""
+    rng = np.random.default_rng(seed)
+    buffer = ReplayBuffer(n)
+    for _ in range(n):
+        end = bool(rng.random() < 0.01)
+        batch = Batch(
+            obs=rng.normal(size=OBS_DIM),
+            act=rng.uniform(-1, 1, ACT_DIM),
+            rew=float(rng.normal()),
+            terminated=end,
+            truncated=False,
+            obs_next=rng.normal(size=OBS_DIM),
+        )
+        buffer.add(batch)
+    return buffer
+
+
+def fast_step(cfg: Config, envs: EnvBundle, buffer: ReplayBuffer, batch: int) -> Callable:
+    """One FastSAC update per call."""
+    seed_everything(0)
+    algo = build_algorithm(cfg, envs, CPU)
+
+    def step() -> None:
+        with policy_within_training_step(algo.policy):
+            algo.update(buffer, batch)
+
+    return step
+
+
+def group_step(
+    cfg: Config, envs: EnvBundle, buffer: ReplayBuffer, batch: int, k: int, mode: str
+) -> Callable:
+    """One grouped update of ``k`` members per call (each member its own indices)."""
+    algos = []
+    for seed in range(k):
+        seed_everything(seed)
+        algos.append(build_algorithm(cfg, envs, CPU))
+    noise = "per_member" if mode == "per_member" else "shared"
+    gens = [torch.Generator().manual_seed(s) for s in range(k)] if noise == "per_member" else None
+    group = GroupedSAC(
+        algos, noise=noise, generators=gens, exact_narrow_layers=mode != "shared-batched"
+    )
+    rng = np.random.default_rng(1)
+
+    def step() -> None:
+        idx = [rng.integers(0, len(buffer), batch) for _ in range(k)]
+        group.update(gather_batch([buffer] * k, idx, CPU))
+
+    return step
+
+
+def cpu_name() -> str:
+    """The CPU model (``/proc/cpuinfo``), else ``platform.processor()``."""
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor()
+
+
+def time_updates(step: Callable, n: int) -> float:
+    """Seconds per update over ``n`` consecutive updates."""
+    t = time.perf_counter()
+    for _ in range(n):
+        step()
+    return (time.perf_counter() - t) / n
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--ks", type=int, nargs="+", default=[1, 2, 5, 10])
+    parser.add_argument("--modes", nargs="+", default=["shared", "per_member", "shared-batched"])
+    parser.add_argument("--dist", default="beta_omt")
+    parser.add_argument("--hidden", type=int, nargs="+", default=[256, 256])
+    parser.add_argument("--batch", type=int, default=256)
+    parser.add_argument("--reps", type=int, default=5)
+    parser.add_argument("--updates", type=int, default=20, help="timed updates per measurement")
+    parser.add_argument("--warmup", type=int, default=3, help="untimed updates per config")
+    parser.add_argument("--quick", action="store_true", help="tiny settings (smoke test)")
+    parser.add_argument("--out", help="also write the markdown table to this file")
+    args = parser.parse_args()
+    if args.quick:
+        args.ks, args.hidden, args.reps, args.updates, args.warmup = [1, 2], [32, 32], 2, 3, 1
+    torch.set_num_threads(1)
+    torch.distributions.Distribution.set_default_validate_args(False)
+    load_before = os.getloadavg()
+    envs = spaces_only()
+    cfg = Config(dist=args.dist, hidden_sizes=args.hidden, ad_backend="torch")
+    buffer = random_buffer(2000 if args.quick else 10000)
+    configs: dict[tuple[str, int], Callable] = {
+        ("FastSAC", 1): fast_step(cfg, envs, buffer, args.batch)
+    }
+    for mode in args.modes:
+        for k in args.ks:
+            configs[(mode, k)] = group_step(cfg, envs, buffer, args.batch, k, mode)
+    for step in configs.values():
+        time_updates(step, args.warmup)
+    times: dict[tuple[str, int], list[float]] = {key: [] for key in configs}
+    keys = list(configs)
+    for rep in range(args.reps):
+        order = keys[rep % len(keys) :] + keys[: rep % len(keys)]
+        for key in order:
+            times[key].append(time_updates(configs[key], args.updates))
+    load_after = os.getloadavg()
+    print(report(args, times, load_before, load_after))
+    if args.out:
+        Path(args.out).write_text(report(args, times, load_before, load_after) + "\n")
+
+
+def report(
+    args: argparse.Namespace,
+    times: dict[tuple[str, int], list[float]],
+    load_before: tuple[float, float, float],
+    load_after: tuple[float, float, float],
+) -> str:
+    """The markdown table (medians over repetitions)."""
+    base = statistics.median(times[("FastSAC", 1)])
+    lines = [
+        f"Grouped update, {args.dist}, hidden {args.hidden}, batch {args.batch}, obs {OBS_DIM}, "
+        f"act {ACT_DIM}, fp32, 1 thread, torch {torch.__version__}, {cpu_name()}"
+        f" (median of {args.reps} x {args.updates} updates)",
+        f"load average before {fmt_load(load_before)}, after {fmt_load(load_after)} "
+        f"({os.cpu_count()} CPUs)",
+        "",
+        "| update | K | ms per update | ms per run | per-run speed-up vs FastSAC |",
+        "|---|---:|---:|---:|---:|",
+    ]
+    for (mode, k), values in times.items():
+        t = statistics.median(values)
+        lines.append(
+            f"| {mode} | {k} | {1e3 * t:.2f} | {1e3 * t / k:.2f} | {base / (t / k):.2f}x |"
+        )
+    return "\n".join(lines)
+
+
+def fmt_load(load: tuple[float, float, float]) -> str:
+    return "/".join(f"{x:.2f}" for x in load)
+
+
+if __name__ == "__main__":
+    main()
