@@ -1,4 +1,4 @@
-"""Shared helpers for the CLI tests: run ``mujoco_sac.py`` in a subprocess with tiny settings."""
+"""Shared helpers for the tests: the CLI in a subprocess with tiny settings, Hopper fixtures."""
 
 from __future__ import annotations
 
@@ -7,6 +7,7 @@ import os
 import subprocess
 import sys
 from pathlib import Path
+from typing import Any
 
 ROOT = Path(__file__).resolve().parent.parent
 TINY = [
@@ -44,3 +45,33 @@ def read_progress(path: Path) -> list[dict[str, str]]:
 
 def without_time(rows: list[dict[str, str]]) -> list[dict[str, str]]:
     return [{k: v for k, v in r.items() if k != "wall_time_s"} for r in rows]
+
+
+def hopper_envs() -> Any:
+    """One-thread torch and a Hopper-v4 ``EnvBundle`` (seed 0, one test env) for unit tests."""
+    import torch
+
+    from harness.envs import make_envs
+
+    torch.set_num_threads(1)
+    torch.distributions.Distribution.set_default_validate_args(False)
+    return make_envs("Hopper-v4", 0, 1, True)
+
+
+def random_replay(envs: Any, n: int = 1500) -> Any:
+    """``n`` uniform-random transitions (with episode ends) in a fresh ``ReplayBuffer``."""
+    import torch
+    from tianshou.data import Collector, ReplayBuffer
+
+    from harness.config import Config
+    from harness.run import build_algorithm
+    from harness.seeding import seed_everything
+
+    seed_everything(0)
+    buffer = ReplayBuffer(5000)
+    algo = build_algorithm(Config(hidden_sizes=[16, 16]), envs, torch.device("cpu"))
+    collector = Collector(algo, envs.train, buffer)
+    collector.reset()
+    collector.collect(n_step=n, random=True)
+    assert buffer.terminated[: len(buffer)].any()
+    return buffer

@@ -25,15 +25,16 @@ import numpy as np
 import pytest
 import torch
 from tianshou.algorithm import SAC
-from tianshou.data import Batch, Collector, ReplayBuffer
+from tianshou.data import Batch, ReplayBuffer
 from tianshou.data.buffer.buffer_base import MalformedBufferError
 from tianshou.utils.torch_utils import policy_within_training_step
 
 from harness.config import Config
-from harness.envs import EnvBundle, make_envs
+from harness.envs import EnvBundle
 from harness.fast_sac import FastSAC, IncrementalNullCheckMixin
 from harness.run import DivergenceError, NoGradCollector, build_algorithm, install_gradient_checks
 from harness.seeding import seed_everything
+from tests.helpers import hopper_envs, random_replay
 
 ROOT = Path(__file__).resolve().parent.parent
 N_UPDATES = 50
@@ -46,22 +47,13 @@ def build_sac(cfg: Config, envs: EnvBundle, device: torch.device, fast: bool) ->
 
 @pytest.fixture(scope="module")
 def envs() -> EnvBundle:
-    torch.set_num_threads(1)
-    torch.distributions.Distribution.set_default_validate_args(False)
-    return make_envs("Hopper-v4", 0, 1, True)
+    return hopper_envs()
 
 
 @pytest.fixture(scope="module")
 def replay(envs: EnvBundle) -> ReplayBuffer:
     """1500 uniform-random Hopper transitions (with episode ends)."""
-    seed_everything(0)
-    buffer = ReplayBuffer(5000)
-    algo = build_sac(Config(), envs, torch.device("cpu"), fast=False)
-    collector = Collector(algo, envs.train, buffer)
-    collector.reset()
-    collector.collect(n_step=1500, random=True)
-    assert buffer.terminated[: len(buffer)].any()
-    return buffer
+    return random_replay(envs)
 
 
 def _pair(cfg: Config, envs: EnvBundle, fused: bool) -> tuple[SAC, FastSAC]:

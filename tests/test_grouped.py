@@ -29,14 +29,15 @@ import numpy as np
 import pytest
 import torch
 from tianshou.algorithm import SAC
-from tianshou.data import Batch, Collector, ReplayBuffer
+from tianshou.data import Batch, ReplayBuffer
 from tianshou.utils.torch_utils import policy_within_training_step
 
 from harness.config import Config
-from harness.envs import EnvBundle, make_envs
+from harness.envs import EnvBundle
 from harness.grouped import GroupBatch, GroupedSAC, gather_batch
 from harness.run import build_algorithm
 from harness.seeding import seed_everything
+from tests.helpers import hopper_envs, random_replay
 
 CPU = torch.device("cpu")
 N_UPDATES = 50
@@ -45,22 +46,13 @@ SMALL = [32, 32]
 
 @pytest.fixture(scope="module")
 def envs() -> EnvBundle:
-    torch.set_num_threads(1)
-    torch.distributions.Distribution.set_default_validate_args(False)
-    return make_envs("Hopper-v4", 0, 1, True)
+    return hopper_envs()
 
 
 @pytest.fixture(scope="module")
 def replay(envs: EnvBundle) -> ReplayBuffer:
     """1500 uniform-random Hopper transitions (with episode ends)."""
-    seed_everything(0)
-    buffer = ReplayBuffer(5000)
-    algo = build_algorithm(Config(hidden_sizes=SMALL), envs, CPU)
-    collector = Collector(algo, envs.train, buffer)
-    collector.reset()
-    collector.collect(n_step=1500, random=True)
-    assert buffer.terminated[: len(buffer)].any()
-    return buffer
+    return random_replay(envs)
 
 
 def build(cfg: Config, envs: EnvBundle, seed: int) -> SAC:
