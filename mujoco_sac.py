@@ -26,6 +26,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     except (UsageError, CheckpointError) as exc:
         print(f"mujoco_sac.py: error: {exc}", file=sys.stderr)
         return 2
+    except MemoryError:
+        print(
+            "mujoco_sac.py: error: out of memory; lower --buffer-size, --batch-size or "
+            "--hidden-sizes (continue with --resume)",
+            file=sys.stderr,
+        )
+        return 2
     except KeyboardInterrupt:
         print("mujoco_sac.py: interrupted; continue with --resume", file=sys.stderr)
         return 130

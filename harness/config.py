@@ -251,8 +251,12 @@ def validate(cfg: Config) -> Config:
     _require(0.0 < cfg.tau <= 1.0, f"--tau must be in (0, 1], got {cfg.tau}")
     _require(cfg.alpha >= 0.0, f"--alpha must be >= 0, got {cfg.alpha}")
     _require(not (cfg.resume and cfg.overwrite), "--resume and --overwrite exclude each other")
+    _require(
+        cfg.batch_size <= cfg.buffer_size,
+        f"--batch-size ({cfg.batch_size}) must not exceed --buffer-size ({cfg.buffer_size})",
+    )
     obs_dim, act_dim = _check_task(cfg.task)
-    _check_buffer_memory(cfg.buffer_size, obs_dim, act_dim)
+    _check_memory(cfg, obs_dim, act_dim)
     _check_device(cfg.device)
     return cfg
 
@@ -281,18 +285,30 @@ def _check_task(task: str) -> tuple[int, int]:
     return int(obs_dim), int(math.prod(space.shape))
 
 
-def _check_buffer_memory(size: int, obs_dim: int, act_dim: int) -> None:
-    """Refuse a replay buffer larger than this machine's memory (Tianshou allocates it whole:
-    obs, obs_next, act as float64 plus reward, flags and index arrays, ~8 bytes a value)."""
-    per_transition = 8 * (2 * obs_dim + act_dim + 6)
+def _check_memory(cfg: Config, obs_dim: int, act_dim: int) -> None:
+    """Refuse a replay buffer or networks larger than this machine's memory.
+
+    Tianshou allocates the buffer whole (obs, obs_next, act as float64 plus reward, flags and
+    index arrays: ~8 bytes a value). The networks: actor and two critics with Adam's two
+    moments and two target critics, float32.
+    """
     try:
         memory = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
     except (ValueError, OSError, AttributeError):
         return
-    need = size * per_transition
+    buffer = cfg.buffer_size * 8 * (2 * obs_dim + act_dim + 6)
     _require(
-        need <= memory,
-        f"--buffer-size {size} needs about {need / 2**30:.3g} GiB, more than this machine's "
+        buffer <= memory,
+        f"--buffer-size {cfg.buffer_size} needs about {buffer / 2**30:.3g} GiB, more than this "
+        f"machine's {memory / 2**30:.3g} GiB",
+    )
+    widths = [obs_dim + act_dim, *cfg.hidden_sizes, max(1, 2 * act_dim)]
+    weights = sum((a + 1) * b for a, b in zip(widths, widths[1:], strict=False))
+    networks = 4 * weights * (3 * 3 + 2)
+    _require(
+        networks <= memory,
+        f"--hidden-sizes {' '.join(map(str, cfg.hidden_sizes))} needs about "
+        f"{networks / 2**30:.3g} GiB of weights, more than this machine's "
         f"{memory / 2**30:.3g} GiB",
     )
 

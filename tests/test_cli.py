@@ -107,6 +107,8 @@ BAD_INPUT = [
     (["--buffer-size", "1e18"], "more than this machine's"),
     (["--updates-per-step", "0.2"], "--updates-per-step must be a whole number >= 1"),
     (["--threads", "100000"], "--threads must be in [0, "),
+    (["--batch-size", "6000"], "must not exceed --buffer-size"),
+    (["--hidden-sizes", "1000000", "1000000"], "GiB of weights, more than this machine's"),
 ]
 
 
