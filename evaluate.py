@@ -281,27 +281,14 @@ def resolve_device(name: str) -> Any:
 # ----------------------------------------------------------------------------- policy
 
 
-def spaces_bundle(task: str) -> Any:
-    """An :class:`EnvBundle` holding only the spaces ``build_algorithm`` needs."""
-    import gymnasium as gym
-
-    from harness.envs import EnvBundle
-
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", DeprecationWarning)
-        probe = gym.make(task)
-    bundle = EnvBundle(None, None, probe.observation_space, probe.action_space, "none")
-    probe.close()
-    return bundle
-
-
 def load_policy(cfg: Any, weights_path: str, device: Any, stochastic: bool) -> Any:
     """The run's SAC (built as in training) with the saved policy weights loaded."""
+    from harness.envs import spaces_only
     from harness.run import build_algorithm
 
     state = read_weights(weights_path, device)
     check_weights_config(state.get("config"), cfg, weights_path)
-    algo = build_algorithm(cfg, spaces_bundle(cfg.task), device)
+    algo = build_algorithm(cfg, spaces_only(cfg.task), device)
     try:
         algo.policy.load_state_dict(state["policy"])
     except (RuntimeError, KeyError, TypeError, ValueError) as exc:

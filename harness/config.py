@@ -263,19 +263,15 @@ def validate(cfg: Config) -> Config:
 
 def _check_task(task: str) -> tuple[int, int]:
     """The task exists and has a continuous (``Box``) action space; its (obs, action) sizes."""
-    import warnings
-
     import gymnasium as gym
+
+    from harness.envs import probe_spaces
 
     _require(task in gym.registry, f"unknown task {task!r} (paper: {', '.join(PAPER_TASKS)})")
     try:
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")
-            env = gym.make(task)
+        obs_space, space = probe_spaces(task)
     except Exception as exc:  # noqa: BLE001 - any failure to build the env is bad input
         raise UsageError(f"cannot make task {task!r}: {type(exc).__name__}: {exc}") from None
-    space, obs_space = env.action_space, env.observation_space
-    env.close()
     _require(
         isinstance(space, gym.spaces.Box),
         f"task {task!r} has a {type(space).__name__} action space; SAC here needs a continuous "

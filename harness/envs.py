@@ -56,12 +56,23 @@ def make_envs(task: str, seed: int, test_envs: int, use_envpool: bool = True) ->
     make = _envpool_envs if backend == "envpool" else _gym_envs
     train, test = make(task, 1, seed), make(task, test_envs, seed + 1)
     seed_action_spaces(train, seed)
+    return EnvBundle(train, test, *probe_spaces(task), backend)
+
+
+def probe_spaces(task: str) -> tuple[gym.Space, gym.Space]:
+    """The (observation, action) spaces of ``task``, from one gymnasium env made and closed."""
     with warnings.catch_warnings():
-        warnings.simplefilter("ignore", DeprecationWarning)
+        warnings.simplefilter("ignore")
         probe = gym.make(task)
-    obs_space, act_space = probe.observation_space, probe.action_space
+    spaces = probe.observation_space, probe.action_space
     probe.close()
-    return EnvBundle(train, test, obs_space, act_space, backend)
+    return spaces
+
+
+def spaces_only(task: str) -> EnvBundle:
+    """An :class:`EnvBundle` with the spaces of ``task`` and no environments (to build the
+    networks of a saved run without simulating)."""
+    return EnvBundle(None, None, *probe_spaces(task), "none")
 
 
 def seed_action_spaces(envs: Any, seed: int) -> None:
