@@ -1,5 +1,5 @@
 #!/usr/bin/env python
-"""Training throughput: stock Tianshou SAC versus the harness's variants (issue 6).
+"""Training throughput: stock Tianshou SAC versus the harness's variants.
 
     python benchmarks/throughput.py                          # Hopper-v4, stock vs beta_omt etc.
     python benchmarks/throughput.py --variants stock beta_omt:reference beta_omt beta_omt:fused
