@@ -14,19 +14,24 @@ line on stderr).
 from __future__ import annotations
 
 import argparse
-import ctypes.util
 import dataclasses
 import json
 import os
-import shutil
-import subprocess
 import sys
-import tempfile
 import time
 import warnings
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
+
+from harness.render import (
+    gl_environ,
+    pick_gl_backend,
+    render_frames,
+    spaced,
+    write_filmstrip,
+    write_video,
+)
 
 PROG = "evaluate.py"
 EXIT_OK, EXIT_USAGE = 0, 2
@@ -40,9 +45,6 @@ IDENTITY = {
     "log_prob_jacobian": bool,
 }
 """Fields of ``config.json`` without which the network and its action rule are unknown."""
-
-PROBE_TIMEOUT_S = 60
-PROBE = "import mujoco; c = mujoco.GLContext(16, 16); c.make_current(); c.free(); del c"
 
 EPILOG = """\
 scored episodes (the printed return, eval_<weights>_<seed>.json):
@@ -357,55 +359,6 @@ def scored_episodes(algo: Any, cfg: Any, seed: int, episodes: int) -> dict[str, 
 # ----------------------------------------------------------------------------- rendering
 
 
-def gl_candidates(environ: dict[str, str] | os._Environ) -> list[str]:
-    """``$MUJOCO_GL`` if set; else EGL then OSMesa where an NVIDIA GPU is visible; else OSMesa."""
-    if environ.get("MUJOCO_GL"):
-        return [environ["MUJOCO_GL"]]
-    if os.path.exists("/dev/nvidia0") or shutil.which("nvidia-smi"):
-        return ["egl", "osmesa"]
-    return ["osmesa"]
-
-
-def gl_environ(backend: str, environ: dict[str, str] | os._Environ) -> dict[str, str]:
-    """The environment variables that select ``backend`` for MuJoCo and PyOpenGL."""
-    env = {**environ, "MUJOCO_GL": backend}
-    if backend in ("egl", "osmesa"):
-        env.setdefault("PYOPENGL_PLATFORM", backend)
-    return env
-
-
-def gl_problem(backend: str, environ: dict[str, str] | os._Environ) -> str | None:
-    """Why MuJoCo cannot render with ``backend`` here (one line), or ``None`` if it can.
-
-    The probe runs in a subprocess: a bad backend may hang (EGL without a GPU) or break the
-    import of ``mujoco`` itself.
-    """
-    if backend == "osmesa" and ctypes.util.find_library("OSMesa") is None:
-        return "rendering with MUJOCO_GL=osmesa needs libOSMesa: apt-get install libosmesa6"
-    cmd = [sys.executable, "-c", PROBE]
-    env = gl_environ(backend, environ)
-    try:
-        proc = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=PROBE_TIMEOUT_S)
-    except subprocess.TimeoutExpired:
-        return f"rendering with MUJOCO_GL={backend} hung for {PROBE_TIMEOUT_S} s; try osmesa"
-    if proc.returncode == 0:
-        return None
-    lines = [line for line in proc.stderr.strip().splitlines() if line.strip()]
-    return f"rendering with MUJOCO_GL={backend} failed: {lines[-1] if lines else proc.returncode}"
-
-
-def pick_gl_backend(environ: dict[str, str] | os._Environ) -> tuple[str, str | None]:
-    """The first candidate backend that renders, with ``None``; else the last one tried and
-    why it does not render."""
-    for backend in gl_candidates(environ):
-        problem = gl_problem(backend, environ)
-        if problem is None:
-            return backend, None
-    if "OSMesaGetCurrentContext" in str(problem):
-        problem = f"{problem} (PyOpenGL 4.0.0 does this; pip install PyOpenGL==3.1.10)"
-    return backend, problem
-
-
 def prepare_rendering() -> str:
     """Pick and check the OpenGL backend; must run before ``mujoco`` is imported."""
     backend, problem = pick_gl_backend(os.environ)
@@ -474,20 +427,6 @@ def rendered_episodes(algo: Any, task: str, seed: int, out: Outputs) -> Rendered
     return rendered
 
 
-def render_frames(env: Any, states: list[tuple[Any, Any]]) -> list[Any]:
-    """RGB frames of recorded MuJoCo states (``set_state`` runs ``mj_forward``)."""
-    frames = []
-    for qpos, qvel in states:
-        env.unwrapped.set_state(qpos, qvel)
-        frames.append(env.render())
-    return frames
-
-
-def spaced(n: int, k: int) -> list[int]:
-    """Up to ``k`` distinct, evenly spaced indices into ``range(n)``, first and last included."""
-    return sorted({round(i * (n - 1) / (k - 1)) for i in range(k)})
-
-
 def write_renders(env: Any, r: Rendered, out: Outputs) -> None:
     """Render what the video and the filmstrip need and write them (atomically).
 
@@ -507,57 +446,6 @@ def write_renders(env: Any, r: Rendered, out: Outputs) -> None:
         write_filmstrip(out.filmstrip, frames, [i * r.dt for i in idx])
         r.files["filmstrip"], n = out.filmstrip, n + len(frames)
     r.render_ms_per_frame = 1000.0 * (time.time() - t) / n if n else None
-
-
-def _atomic_path(path: str, write: Callable[[str], None]) -> None:
-    """``write(tmp)`` to a temporary sibling with the same extension, then rename."""
-    directory, name = os.path.split(path)
-    fd, tmp = tempfile.mkstemp(dir=directory, prefix=".tmp-", suffix=name)
-    os.close(fd)
-    umask = os.umask(0)
-    os.umask(umask)
-    try:
-        write(tmp)
-        os.chmod(tmp, 0o666 & ~umask)  # mkstemp makes 0600; a picture is for sharing
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-
-
-def write_video(path: str, frames: list[Any], fps: float) -> None:
-    """MP4 (H.264 through imageio-ffmpeg) or GIF (pillow) of ``frames`` at ``fps``."""
-    import imageio.v2 as iio2
-    import imageio.v3 as iio3
-    import numpy as np
-
-    def mp4(tmp: str) -> None:
-        with iio2.get_writer(tmp, format="FFMPEG", fps=fps, macro_block_size=2) as writer:
-            for frame in frames:
-                writer.append_data(frame)
-
-    def gif(tmp: str) -> None:
-        ms = int(round(1000.0 / fps))
-        iio3.imwrite(tmp, np.stack(frames), plugin="pillow", extension=".gif", duration=ms, loop=0)
-
-    _atomic_path(path, mp4 if path.lower().endswith(".mp4") else gif)
-
-
-def write_filmstrip(path: str, frames: list[Any], times: list[float]) -> None:
-    """Frames side by side, each cropped to a 3:4 portrait around the centre and labelled."""
-    from PIL import Image, ImageDraw, ImageFont
-
-    h, w = frames[0].shape[:2]
-    crop = min(w, 2 * round(h * 3 / 8))
-    left, gap = (w - crop) // 2, 2
-    strip = Image.new("RGB", (len(frames) * (crop + gap) - gap, h), "white")
-    font = ImageFont.load_default(size=max(10, h // 16))
-    for k, (frame, sec) in enumerate(zip(frames, times)):
-        tile = Image.fromarray(frame[:, left : left + crop])
-        ImageDraw.Draw(tile).text((4, 2), f"t = {sec:.2f} s", fill="white", font=font)
-        strip.paste(tile, (k * (crop + gap), 0))
-    _atomic_path(path, lambda tmp: strip.save(tmp, format="PNG"))
 
 
 # ----------------------------------------------------------------------------- report

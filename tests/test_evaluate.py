@@ -14,6 +14,7 @@ from pathlib import Path
 import pytest
 
 import evaluate
+from harness import render
 from harness.checkpoint import FAULT_ENV
 from tests.helpers import ROOT, TINY, read_progress, run_cli
 
@@ -49,7 +50,7 @@ def trained(tmp_path_factory: pytest.TempPathFactory) -> Path:
 @pytest.fixture(scope="session")  # set up before ``trained``: a skip costs no training
 def gl_backend() -> str:
     """The OpenGL backend evaluate.py would use; skips (with the reason) where none renders."""
-    backend, problem = evaluate.pick_gl_backend(os.environ)
+    backend, problem = render.pick_gl_backend(os.environ)
     if problem:
         pytest.skip(f"no OpenGL backend renders MuJoCo here: {problem}")
     return backend
@@ -117,7 +118,7 @@ def test_gif_video_and_filmstrip(gl_backend: str, trained: Path, tmp_path: Path)
     import imageio.v3 as iio
 
     picture = iio.imread(strip)
-    tiles = len(evaluate.spaced(lengths[0] + 1, 4))
+    tiles = len(render.spaced(lengths[0] + 1, 4))
     assert picture.shape == (120, tiles * 90 + (tiles - 1) * 2, 3)  # 3:4 crops, 2 px gaps
     assert not list(trained.glob("eval_best_*.json"))  # --episodes 0 scores nothing
 
@@ -244,27 +245,27 @@ def test_video_directory_is_refused(tmp_path: Path, capsys: pytest.CaptureFixtur
 
 
 def test_backend_choice(monkeypatch: pytest.MonkeyPatch) -> None:
-    assert evaluate.gl_candidates({"MUJOCO_GL": "glfw"}) == ["glfw"]
-    monkeypatch.setattr(evaluate.shutil, "which", lambda name: None)
-    monkeypatch.setattr(evaluate.os.path, "exists", lambda path: False)
-    assert evaluate.gl_candidates({}) == ["osmesa"]
-    monkeypatch.setattr(evaluate.os.path, "exists", lambda path: path == "/dev/nvidia0")
-    assert evaluate.gl_candidates({}) == ["egl", "osmesa"]
+    assert render.gl_candidates({"MUJOCO_GL": "glfw"}) == ["glfw"]
+    monkeypatch.setattr(render.shutil, "which", lambda name: None)
+    monkeypatch.setattr(render.os.path, "exists", lambda path: False)
+    assert render.gl_candidates({}) == ["osmesa"]
+    monkeypatch.setattr(render.os.path, "exists", lambda path: path == "/dev/nvidia0")
+    assert render.gl_candidates({}) == ["egl", "osmesa"]
 
 
 def test_failed_backend_falls_back_then_reports(monkeypatch: pytest.MonkeyPatch) -> None:
-    monkeypatch.setattr(evaluate, "gl_candidates", lambda environ: ["egl", "osmesa"])
-    monkeypatch.setattr(evaluate, "gl_problem", lambda b, e: None if b == "osmesa" else "no")
-    assert evaluate.pick_gl_backend({}) == ("osmesa", None)
-    monkeypatch.setattr(evaluate, "gl_problem", lambda b, e: f"{b} broken")
-    assert evaluate.pick_gl_backend({}) == ("osmesa", "osmesa broken")
+    monkeypatch.setattr(render, "gl_candidates", lambda environ: ["egl", "osmesa"])
+    monkeypatch.setattr(render, "gl_problem", lambda b, e: None if b == "osmesa" else "no")
+    assert render.pick_gl_backend({}) == ("osmesa", None)
+    monkeypatch.setattr(render, "gl_problem", lambda b, e: f"{b} broken")
+    assert render.pick_gl_backend({}) == ("osmesa", "osmesa broken")
 
 
 def test_missing_osmesa_names_the_package(monkeypatch: pytest.MonkeyPatch) -> None:
-    monkeypatch.setattr(evaluate.ctypes.util, "find_library", lambda name: None)
-    assert "apt-get install libosmesa6" in str(evaluate.gl_problem("osmesa", {}))
+    monkeypatch.setattr(render.ctypes.util, "find_library", lambda name: None)
+    assert "apt-get install libosmesa6" in str(render.gl_problem("osmesa", {}))
 
 
 def test_spaced_frames() -> None:
-    assert evaluate.spaced(51, 6) == [0, 10, 20, 30, 40, 50]
-    assert evaluate.spaced(3, 8) == [0, 1, 2]
+    assert render.spaced(51, 6) == [0, 10, 20, 30, 40, 50]
+    assert render.spaced(3, 8) == [0, 1, 2]
