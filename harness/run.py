@@ -439,7 +439,7 @@ class Run:
             return self._diverged(trainer, exc)
         self.save_weights("policy_final.pt")
         result = self.result(trainer, "finished")
-        result["buffer_kept"] = cfg.keep_buffer
+        result["buffer_kept"] = cfg.keep_buffer and cfg.checkpoint
         write_json(os.path.join(self.dir, "result.json"), result)
         self.logger.finalize()
         if not cfg.keep_buffer:
