@@ -2,6 +2,7 @@
 """SAC with Beta / Normal / TanhNormal policies on MuJoCo (Della Libera, 2023).
 
     python mujoco_sac.py --task Hopper-v4 --dist beta_omt --seed 0
+    python mujoco_sac.py --task Hopper-v4 --dist beta_omt --seeds 0 1 2 3 4   # one process
 
 Defaults are the paper's Table 3; ``python mujoco_sac.py --help`` lists every flag. Exit codes:
 0 finished, 2 bad input (one-line message), 3 diverged (NaN/inf; ``result.json`` says where).
@@ -16,13 +17,17 @@ from collections.abc import Sequence
 def main(argv: Sequence[str] | None = None) -> int:
     """Parse, validate and run; bad input exits 2 with one line on stderr."""
     from harness.checkpoint import CheckpointError
-    from harness.config import UsageError, parse_config
+    from harness.config import UsageError, parse_command
 
     try:
-        cfg = parse_config(argv)
+        command = parse_command(argv)
+        if command.seeds is not None:
+            from harness.group_run import execute_group
+
+            return execute_group(command.config, command.seeds, command.group_noise)
         from harness.run import execute
 
-        return execute(cfg)
+        return execute(command.config)
     except (UsageError, CheckpointError) as exc:
         print(f"mujoco_sac.py: error: {exc}", file=sys.stderr)
         return 2

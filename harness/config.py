@@ -129,7 +129,20 @@ def build_parser() -> argparse.ArgumentParser:
     a = p.add_argument
     a("--task", default=d.task, help=f"MuJoCo task (paper: {', '.join(PAPER_TASKS)})")
     a("--dist", default=d.dist, help=f"policy family: {', '.join(sorted(FAMILIES))}")
-    a("--seed", type=int, default=d.seed, help="seeds torch, numpy, Python, envs and TF")
+    a("--seed", type=int, default=None, help=f"seeds torch, numpy, Python, envs and TF ({d.seed})")
+    a(
+        "--seeds",
+        type=int,
+        nargs="+",
+        default=None,
+        help="train one run per seed in one process (grouped update); not with --seed",
+    )
+    a(
+        "--group-noise",
+        choices=("per_member", "shared"),
+        default="per_member",
+        help="--seeds: per_member makes each run bitwise its single run; shared: one draw",
+    )
     a("--ablation", nargs="*", default=[], help="Beta ablations: no_clip non_concave softplus")
     a("--ad-backend", default=d.ad_backend, help=f"Beta-AD gradients: {', '.join(AD_BACKENDS)}")
     a("--log-prob-jacobian", action="store_true", help="add log|da/dz| of a=2z-1 to log pi")
@@ -324,8 +337,31 @@ def _check_device(device: str) -> None:
     )
 
 
+@dataclass
+class Command:
+    """A parsed command line: the run's config, and the group's seeds and noise with --seeds
+    (then ``config.seed`` is the first seed)."""
+
+    config: Config
+    seeds: list[int] | None = None
+    group_noise: str = "per_member"
+
+
+def parse_command(argv: Sequence[str] | None = None) -> Command:
+    """Parse and validate the command line (``--seed N`` or ``--seeds N ...``)."""
+    ns = vars(build_parser().parse_args(argv))
+    seeds, noise = ns.pop("seeds"), ns.pop("group_noise")
+    if seeds is not None:
+        _require(ns["seed"] is None, "--seed and --seeds exclude each other")
+        _require(len(set(seeds)) == len(seeds), f"--seeds repeat: {seeds}")
+        for seed in seeds:
+            _require(0 <= seed <= SEED_MAX, f"--seeds must be in [0, {SEED_MAX}], got {seed}")
+        ns["seed"] = seeds[0]
+    elif ns["seed"] is None:
+        ns["seed"] = Config().seed
+    return Command(validate(Config(**ns)), seeds, noise)
+
+
 def parse_config(argv: Sequence[str] | None = None) -> Config:
-    """Parse and validate the command line."""
-    ns = build_parser().parse_args(argv)
-    cfg = Config(**vars(ns))
-    return validate(cfg)
+    """The config of a single-run command line."""
+    return parse_command(argv).config

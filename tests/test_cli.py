@@ -108,6 +108,9 @@ BAD_INPUT = [
     (["--updates-per-step", "0.2"], "--updates-per-step must be a whole number >= 1"),
     (["--threads", "100000"], "--threads must be in [0, "),
     (["--batch-size", "6000"], "must not exceed --buffer-size"),
+    (["--seeds", "0", "1", "0"], "--seeds repeat: [0, 1, 0]"),
+    (["--seed", "1", "--seeds", "0", "1"], "--seed and --seeds exclude each other"),
+    (["--seeds", "0", "-4"], "--seeds must be in [0, "),
     (["--hidden-sizes", "1000000", "1000000"], "GiB of weights, more than this machine's"),
 ]
 

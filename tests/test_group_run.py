@@ -1,0 +1,395 @@
+"""The grouped-runs driver (``harness.group_run``): K seeds in one process, K ordinary run
+directories, per-member buffers, evaluation, divergence and checkpoints.
+
+Tiny settings (``tests/helpers.TINY``: Hopper, 16x16 networks, batch 32, 200-step epochs), one
+torch thread. The strongest check: every member of a group (per-member noise) is *bitwise* the
+single run of its seed (every progress row but the wall time, mini-batch indices, best and
+final weights), which exercises the whole driver (warm-up, collection through Tianshou's
+collector, per-member sampling, evaluation, best/final weights) against ``harness.run.Run``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import signal
+import subprocess
+import sys
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+import torch
+from tianshou.data import ReplayBuffer
+
+from harness.checkpoint import FAULT_ENV, CheckpointError
+from harness.config import Config, UsageError
+from harness.envs import make_envs
+from harness.group_run import GROUP_CHECKPOINT, GroupRun, check_seeds, execute_group
+from harness.io import PROGRESS_COLUMNS
+from harness.run import Run, build_algorithm
+from harness.seeding import seed_everything
+from tests.helpers import ROOT, read_progress, without_time
+from tests.helpers import TINY as CLI_TINY
+
+TINY = dict(
+    task="Hopper-v4",
+    total_steps=600,
+    start_steps=200,
+    epoch_steps=200,
+    test_episodes=2,
+    batch_size=32,
+    buffer_size=5000,
+    hidden_sizes=[16, 16],
+    threads=1,
+    device="cpu",
+)
+STEPS = [200, 400, 600]
+RESULT_KEYS = {
+    "status", "reason", "task", "dist", "ablation", "variant", "seed", "final_return_mean",
+    "final_return_std", "final_env_step", "best_return_mean", "best_env_step", "last_step",
+    "steps_per_s", "train_time_s", "test_time_s", "wall_time_s", "refill_steps", "device",
+    "threads", "env_backend",
+}  # fmt: skip
+"""``Run.result``'s keys (a group adds ``"group"``, finished runs ``"buffer_kept"``)."""
+
+
+@pytest.fixture(autouse=True)
+def one_thread() -> None:
+    torch.set_num_threads(1)
+
+
+def config(root: Path, **kw: Any) -> Config:
+    return Config(**{**TINY, "logdir": str(root), **kw})
+
+
+def run_dir(cfg: Config, seed: int) -> Path:
+    return Path(dataclasses.replace(cfg, seed=seed).run_dir)
+
+
+@pytest.fixture(scope="module")
+def pair(tmp_path_factory: pytest.TempPathFactory) -> Config:
+    """An uninterrupted K = 2 group (tanh_normal: Gaussian noise, so members are bitwise
+    isolated, see ``tests/test_grouped.py``)."""
+    cfg = config(tmp_path_factory.mktemp("pair"), dist="tanh_normal")
+    assert execute_group(cfg, [0, 1]) == 0
+    return cfg
+
+
+# ----------------------------------------------------------------------------- outputs
+
+
+def test_group_writes_ordinary_run_dirs(pair: Config) -> None:
+    """Both members: the single run's files, columns, rows and result keys; weights in the
+    single-run format that load strictly into the member's policy; resume state deleted."""
+    for seed in (0, 1):
+        d = run_dir(pair, seed)
+        names = {p.name for p in d.iterdir()}
+        assert names == {"config.json", "progress.csv", "result.json"} | {
+            "policy_best.pt",
+            "policy_final.pt",
+        }
+        config_json = json.loads((d / "config.json").read_text())
+        assert config_json["group"] == [0, 1] and config_json["seed"] == seed
+        header = (d / "progress.csv").read_text().splitlines()[0]
+        assert tuple(header.split(",")) == PROGRESS_COLUMNS
+        rows = read_progress(d / "progress.csv")
+        assert [int(r["env_step"]) for r in rows] == STEPS
+        assert [int(r["update_step"]) for r in rows] == [0, 200, 400]
+        assert all(np.isfinite(float(r["test_return_mean"])) for r in rows)
+        assert rows[0]["critic1_loss"] == "" and float(rows[-1]["critic1_loss"]) > 0
+        result = json.loads((d / "result.json").read_text())
+        assert set(result) == RESULT_KEYS | {"group", "buffer_kept"}
+        assert result["status"] == "finished" and result["seed"] == seed
+        assert result["last_step"] == 600 and result["final_env_step"] == 600
+        assert result["final_return_mean"] == float(rows[-1]["test_return_mean"])
+        saved = torch.load(d / "policy_final.pt", weights_only=False)
+        assert saved["config"] == dataclasses.replace(pair, seed=seed).to_dict()
+        seed_everything(seed)
+        envs = make_envs("Hopper-v4", seed, 1, True)
+        algo = build_algorithm(dataclasses.replace(pair, seed=seed), envs, torch.device("cpu"))
+        algo.policy.load_state_dict(saved["policy"], strict=True)
+    assert not (run_dir(pair, 0) / GROUP_CHECKPOINT).exists()
+
+
+def test_evaluate_and_plot_read_the_member_dirs(pair: Config) -> None:
+    """``evaluate.py`` rebuilds each member's policy from its files; ``plot.py`` finds both
+    seeds as finished runs."""
+    import evaluate
+    import plot
+
+    for seed in (0, 1):
+        d = str(run_dir(pair, seed))
+        cfg = evaluate.config_from_json(evaluate.read_run_config(d), d)
+        assert cfg.seed == seed
+        evaluate.load_policy(cfg, os.path.join(d, "policy_final.pt"), torch.device("cpu"), False)
+    runs = plot.discover_runs(Path(pair.logdir))
+    assert sorted((r.seed, r.status, r.final_step) for r in runs) == [
+        (0, "finished", 600),
+        (1, "finished", 600),
+    ]
+
+
+def test_finished_members_refuse_a_restart(pair: Config) -> None:
+    """A finished member without --resume/--overwrite is a UsageError; --resume of a finished
+    group is a no-op (exit 0)."""
+    with pytest.raises(UsageError, match="already finished"):
+        execute_group(pair, [0, 1])
+    with pytest.raises(UsageError, match="already finished"):
+        execute_group(pair, [1, 2])
+    before = (run_dir(pair, 0) / "progress.csv").read_bytes()
+    assert execute_group(dataclasses.replace(pair, resume=True), [0, 1]) == 0
+    assert (run_dir(pair, 0) / "progress.csv").read_bytes() == before
+
+
+def test_duplicate_seeds_are_refused(tmp_path: Path) -> None:
+    with pytest.raises(UsageError, match="repeat 3"):
+        check_seeds([3, 1, 3])
+    with pytest.raises(UsageError, match="distinct"):
+        execute_group(config(tmp_path), [0, 0])
+    with pytest.raises(UsageError, match="at least one"):
+        GroupRun(config(tmp_path), [])
+    assert not (tmp_path / "Hopper-v4").exists()
+
+
+# ----------------------------------------------------------------------------- single run
+
+
+class IndexLog:
+    """Every ``ReplayBuffer.sample_indices`` call, by buffer."""
+
+    def __init__(self) -> None:
+        self.calls: dict[int, list[np.ndarray]] = {}
+
+    def of(self, buffer: ReplayBuffer) -> list[np.ndarray]:
+        return self.calls.get(id(buffer), [])
+
+
+@pytest.fixture
+def index_log(monkeypatch: pytest.MonkeyPatch) -> Iterator[IndexLog]:
+    log, original = IndexLog(), ReplayBuffer.sample_indices
+
+    def sample_indices(self: ReplayBuffer, batch_size: int | None) -> np.ndarray:
+        out = original(self, batch_size)
+        log.calls.setdefault(id(self), []).append(out.copy())
+        return out
+
+    monkeypatch.setattr(ReplayBuffer, "sample_indices", sample_indices)
+    yield log
+
+
+def single_run(cfg: Config) -> Run:
+    os.makedirs(cfg.run_dir, exist_ok=True)
+    run = Run(cfg)
+    assert run.train(None) == 0
+    return run
+
+
+BITWISE_CASES = {
+    "K2-envpool": ([0, 1], "per_member", {}),
+    "K2-gymnasium-auto_alpha-2_updates": (
+        [2, 0],
+        "per_member",
+        {"envpool": False, "auto_alpha": True, "updates_per_step": 2.0, "total_steps": 400},
+    ),
+    "K1-shared_noise": ([1], "shared", {}),
+}
+
+
+@pytest.mark.parametrize("seeds,noise,extra", BITWISE_CASES.values(), ids=BITWISE_CASES.keys())
+def test_members_are_bitwise_their_single_runs(
+    tmp_path: Path, index_log: IndexLog, seeds: list[int], noise: str, extra: dict[str, Any]
+) -> None:
+    """Beta-OMT: every member of the group (per-member noise; with shared noise a group of
+    one) draws the mini-batch indices of the single run of its seed (its buffer's own
+    generator) and writes its progress rows (wall time aside) and best and final weights,
+    bit for bit."""
+    group = GroupRun(config(tmp_path / "group", **extra), seeds, noise=noise)  # type: ignore[arg-type]
+    assert group.train(None) == 0
+    for m in group.members:
+        single = single_run(config(tmp_path / "single", seed=m.cfg.seed, **extra))
+        ref, mine = index_log.of(single.buffer), index_log.of(m.buffer)
+        assert len(ref) == len(mine) == 400
+        assert all(np.array_equal(a, b) for a, b in zip(ref, mine))
+        d_single, d_group = Path(single.cfg.run_dir), Path(m.dir)
+        rows = without_time(read_progress(d_single / "progress.csv"))
+        assert rows == without_time(read_progress(d_group / "progress.csv"))
+        for name in ("policy_final.pt", "policy_best.pt"):
+            a = torch.load(d_single / name, weights_only=False)["policy"]
+            b = torch.load(d_group / name, weights_only=False)["policy"]
+            assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a), name
+    if len(seeds) > 1:
+        first, second = (index_log.of(m.buffer) for m in group.members[:2])
+        assert not all(np.array_equal(a, b) for a, b in zip(first, second))
+
+
+# ----------------------------------------------------------------------------- divergence
+
+
+class NanReward:
+    """A vector env whose rewards turn NaN from the ``after``-th step on."""
+
+    def __init__(self, env: Any, after: int) -> None:
+        self.env, self.after, self.steps = env, after, 0
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self.env, name)
+
+    def __len__(self) -> int:
+        return len(self.env)
+
+    def step(self, *args: Any, **kwargs: Any) -> Any:
+        obs, rew, terminated, truncated, info = self.env.step(*args, **kwargs)
+        self.steps += 1
+        if self.steps >= self.after:
+            rew = np.full_like(rew, np.nan)
+        return obs, rew, terminated, truncated, info
+
+
+@pytest.mark.parametrize("how", ["reward", "parameters"])
+def test_one_member_diverges_alone(tmp_path: Path, pair: Config, how: str) -> None:
+    """NaN in member 1 (its env's reward from its 450th step, i.e. env step 449, or its actor
+    weights at the end of the first epoch): member 1 stops with status diverged at that env
+    step and the reason; member 0 finishes bitwise as in the group where nothing diverged;
+    the group exits 3 and keeps its checkpoint."""
+    cfg = dataclasses.replace(pair, logdir=str(tmp_path))
+    group = GroupRun(cfg, [0, 1])
+    victim = group.members[1]
+    if how == "reward":
+        env = NanReward(victim.train_collector.env, after=450)
+        victim.train_collector.env = env
+    else:
+        original = group._check_parameters
+
+        def poison(m: Any) -> None:
+            if m.index == 1:
+                with torch.no_grad():
+                    group.group.actor[0][1, 0, 0] = float("nan")
+            original(m)
+
+        group._check_parameters = poison  # type: ignore[method-assign]
+    assert group.train(None) == 3
+    result = json.loads((run_dir(cfg, 1) / "result.json").read_text())
+    assert result["status"] == "diverged"
+    if how == "reward":
+        assert result["last_step"] == 449 and "NaN" in result["reason"]
+    else:
+        assert result["last_step"] == 400 and "non-finite parameter" in result["reason"]
+    assert [int(r["env_step"]) for r in read_progress(run_dir(cfg, 1) / "progress.csv")] == (
+        [200, 400] if how == "reward" else [200]
+    )
+    assert not (run_dir(cfg, 1) / "policy_final.pt").exists()
+    assert json.loads((run_dir(cfg, 0) / "result.json").read_text())["status"] == "finished"
+    ok = without_time(read_progress(run_dir(cfg, 0) / "progress.csv"))
+    assert ok == without_time(read_progress(run_dir(pair, 0) / "progress.csv"))
+    assert (run_dir(cfg, 0) / GROUP_CHECKPOINT).exists()
+
+
+# ----------------------------------------------------------------------------- kill, resume
+
+
+def run_group_cli(*args: str, env: dict[str, str] | None = None) -> Any:
+    """``mujoco_sac.py --seeds ...`` from the repository root (text output)."""
+    full_env = {**os.environ, "TF_CPP_MIN_LOG_LEVEL": "3", **(env or {})}
+    cmd = [sys.executable, str(ROOT / "mujoco_sac.py"), *args]
+    return subprocess.run(cmd, cwd=ROOT, env=full_env, capture_output=True, text=True)
+
+
+def test_cli_refuses_bad_seeds_in_one_line(tmp_path: Path) -> None:
+    """Repeated --seeds and --seed in group mode exit 2 with one line, nothing written."""
+    for extra in (["--seeds", "0", "0"], ["--seeds", "0", "1", "--seed", "3"]):
+        proc = run_group_cli(*CLI_TINY, "--logdir", str(tmp_path), *extra)
+        assert proc.returncode == 2 and len(proc.stderr.strip().splitlines()) == 1, proc.stderr
+    assert not (tmp_path / "Hopper-v4").exists()
+
+
+def test_kill_mid_checkpoint_then_resume_completes_every_member(tmp_path: Path) -> None:
+    """SIGKILL (the CLI, ``FAULT_ENV``) halfway through the third group checkpoint (env step
+    600 of 1000; rows up to 600 written): a restart without --resume is refused, --resume
+    continues both members from env step 400 (not with other seeds or another noise mode),
+    every evaluation appears exactly once and the resume state is deleted."""
+    cfg = config(tmp_path, total_steps=1000, dist="tanh_normal")
+    args = [*CLI_TINY, "--total-steps", "1000", "--dist", "tanh_normal", "--seeds", "0", "1"]
+    proc = run_group_cli(*args, "--logdir", str(tmp_path), env={FAULT_ENV: "3"})
+    assert proc.returncode == -signal.SIGKILL, proc.stderr[-2000:]
+    first = run_dir(cfg, 0)
+    assert list(first.glob(f".tmp-*{GROUP_CHECKPOINT}")), "expected a torn checkpoint"
+    for seed in (0, 1):
+        steps = [int(r["env_step"]) for r in read_progress(run_dir(cfg, seed) / "progress.csv")]
+        assert steps == [200, 400, 600]
+        assert len(list((run_dir(cfg, seed) / "buffer").glob("chunk_*.pt"))) == 3
+    with pytest.raises(UsageError, match="--resume"):
+        execute_group(cfg, [0, 1])
+    with pytest.raises(UsageError, match="seeds"):
+        execute_group(dataclasses.replace(cfg, resume=True), [1, 0])
+    with pytest.raises(CheckpointError, match="noise"):
+        execute_group(dataclasses.replace(cfg, resume=True), [0, 1], noise="shared")
+    assert execute_group(dataclasses.replace(cfg, resume=True), [0, 1]) == 0
+    for seed in (0, 1):
+        d = run_dir(cfg, seed)
+        rows = read_progress(d / "progress.csv")
+        assert [int(r["env_step"]) for r in rows] == [200, 400, 600, 800, 1000]
+        result = json.loads((d / "result.json").read_text())
+        assert result["status"] == "finished" and result["last_step"] == 1000
+        assert len(json.loads((d / "config.json").read_text())["launches"]) == 2
+        assert not (d / "buffer").exists() and not list(d.glob(".tmp-*"))
+    assert not (first / GROUP_CHECKPOINT).exists()
+
+
+class Killed(BaseException):
+    """Stands in for SIGKILL in-process (nothing after it runs)."""
+
+
+@pytest.mark.parametrize("kill", ["after_checkpoint", "before_checkpoint"])
+def test_resume_keeps_a_diverged_member_stopped(tmp_path: Path, kill: str) -> None:
+    """Member 1 diverges at env step 449 (NaN reward); the group is killed after the checkpoint
+    at 800 (which records the divergence) or right after the divergence (the checkpoint at 400
+    still has member 1 running, its result.json says diverged). --resume finishes member 0 and
+    leaves member 1 diverged as it was; exit 3."""
+    cfg = config(tmp_path, total_steps=1000, dist="tanh_normal")
+    group = GroupRun(cfg, [0, 1])
+    group.members[1].train_collector.env = NanReward(group.members[1].train_collector.env, 450)
+    saves, save, diverge = [0], group.save_checkpoint, group._diverge
+
+    def save_then_die() -> None:
+        save()
+        saves[0] += 1
+        if kill == "after_checkpoint" and saves[0] == 5:  # 200, 400, 600, 800
+            raise Killed
+
+    def diverge_then_die(m: Any, reason: str) -> None:
+        diverge(m, reason)
+        if kill == "before_checkpoint":
+            raise Killed
+
+    group.save_checkpoint = save_then_die  # type: ignore[method-assign]
+    group._diverge = diverge_then_die  # type: ignore[method-assign]
+    with pytest.raises(Killed):
+        group.train(None)
+    diverged = (run_dir(cfg, 1) / "result.json").read_text()
+    assert json.loads(diverged)["last_step"] == 449
+    assert execute_group(dataclasses.replace(cfg, resume=True), [0, 1]) == 3
+    assert (run_dir(cfg, 1) / "result.json").read_text() == diverged
+    rows = read_progress(run_dir(cfg, 0) / "progress.csv")
+    assert [int(r["env_step"]) for r in rows] == [200, 400, 600, 800, 1000]
+    assert json.loads((run_dir(cfg, 0) / "result.json").read_text())["status"] == "finished"
+
+
+def test_kept_buffers_continue_to_more_steps(tmp_path: Path) -> None:
+    """``keep_buffer``: a finished group keeps its checkpoint and chunks and --resume with a
+    larger ``total_steps`` continues both members; without them it is a UsageError."""
+    cfg = config(tmp_path, total_steps=400, dist="tanh_normal", keep_buffer=True)
+    assert execute_group(cfg, [0, 1]) == 0
+    assert (run_dir(cfg, 0) / GROUP_CHECKPOINT).exists()
+    more = dataclasses.replace(cfg, total_steps=600, resume=True, keep_buffer=False)
+    assert execute_group(more, [0, 1]) == 0
+    for seed in (0, 1):
+        d = run_dir(cfg, seed)
+        assert [int(r["env_step"]) for r in read_progress(d / "progress.csv")] == STEPS
+        assert json.loads((d / "result.json").read_text())["last_step"] == 600
+        assert not (d / "buffer").exists()
+    with pytest.raises(UsageError, match="--keep-buffer"):
+        execute_group(dataclasses.replace(more, total_steps=800), [0, 1])
