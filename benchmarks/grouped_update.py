@@ -1,5 +1,5 @@
 #!/usr/bin/env python
-"""Per-run gradient-update time of grouped runs (issue #10) against FastSAC's single update.
+"""Per-run gradient-update time of grouped runs against FastSAC's single update.
 
     python benchmarks/grouped_update.py                 # K = 1, 2, 5, 10; beta_omt; 256x256
     python benchmarks/grouped_update.py --ks 1 5 --reps 3 --updates 10

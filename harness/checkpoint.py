@@ -1,4 +1,4 @@
-"""Per-epoch checkpoints that survive SIGKILL (issue: runs that survive being killed).
+"""Per-epoch checkpoints that survive SIGKILL.
 
 Layout inside a run directory::
 

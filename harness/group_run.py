@@ -101,9 +101,13 @@ from harness.run import (
     EXIT_OK,
     NoGradCollector,
     build_algorithm,
+    evaluation_row,
+    last_test_of,
+    print_evaluation,
     remove_stale_outputs,
     resolve_device,
     resolve_threads,
+    result_record,
     write_config,
 )
 from harness.seeding import derive_seed, rng_state, seed_everything, set_rng_state
@@ -437,60 +441,29 @@ class GroupRun:
 
     def _record(self, m: Member, test: Any) -> None:
         """``Run.record`` for member ``m``."""
-        mean, std = float(test.returns_stat.mean), float(test.returns_stat.std)
-        m.last_test = {"mean": mean, "std": std, "env_step": self.env_step}
-        row: dict[str, Any] = {
-            "env_step": self.env_step,
-            "update_step": self.update_step,
-            "epoch": self.epoch,
-            "wall_time_s": round(self.wall(), 3),
-            "test_return_mean": mean,
-            "test_return_std": std,
-            "test_length_mean": float(test.lens_stat.mean),
-        }
-        if m.last_stats is not None and self.epoch > 0:
-            row.update(m.last_stats)
-        else:
-            row["alpha"] = m.algo.alpha.value  # as Run.record (the initial value)
+        losses = m.last_stats if m.last_stats is not None and self.epoch > 0 else None
+        counters = (self.env_step, self.update_step, self.epoch)
+        row = evaluation_row(counters, self.wall(), test, losses, m.algo.alpha.value)
+        m.last_test = last_test_of(row)
         m.progress.append(row)
         trained = self.env_step - self.cfg.start_steps
-        speed = f"{trained / m.train_time:6.1f} steps/s" if m.train_time else "warm-up done"
-        print(
-            f"seed {m.cfg.seed} env_step {self.env_step:>8d} | test return {mean:9.2f} +- "
-            f"{std:7.2f} | length {row['test_length_mean']:6.1f} | {speed}",
-            flush=True,
-        )
+        print_evaluation(row, trained, m.train_time, prefix=f"seed {m.cfg.seed} ")
 
     def result(self, m: Member, status: str, reason: str | None = None) -> dict[str, Any]:
         """``Run.result`` for member ``m`` (plus ``"group"``)."""
-        last = self.env_step if m.stop_step is None else m.stop_step
-        trained = last - self.cfg.start_steps
-        rows = m.progress.rows()
-        best_row = max(rows, key=lambda r: float(r["test_return_mean"]), default=None)
-        return {
-            "status": status,
-            "reason": reason,
-            "task": m.cfg.task,
-            "dist": m.cfg.dist,
-            "ablation": sorted(m.cfg.ablation),
-            "variant": m.cfg.variant,
-            "seed": m.cfg.seed,
-            "final_return_mean": m.last_test.get("mean"),
-            "final_return_std": m.last_test.get("std"),
-            "final_env_step": m.last_test.get("env_step"),
-            "best_return_mean": m.best["reward"],
-            "best_env_step": int(best_row["env_step"]) if best_row else None,
-            "last_step": last,
-            "steps_per_s": trained / m.train_time if m.train_time > 0 else None,
-            "train_time_s": round(m.train_time, 3),
-            "test_time_s": round(m.test_time, 3),
-            "wall_time_s": round(self.wall(), 3),
-            "refill_steps": m.refill_steps,
-            "device": str(self.device),
-            "threads": self.threads,
-            "env_backend": m.envs.backend,
-            "group": self.seeds,
-        }
+        record = result_record(
+            m.cfg,
+            status,
+            reason,
+            last_test=m.last_test,
+            best_reward=m.best["reward"],
+            rows=m.progress.rows(),
+            last_step=self.env_step if m.stop_step is None else m.stop_step,
+            times=(m.train_time, m.test_time, self.wall()),
+            refill_steps=m.refill_steps,
+            where=(str(self.device), self.threads, m.envs.backend),
+        )
+        return {**record, "group": self.seeds}
 
     def _diverge(self, m: Member, reason: str) -> None:
         """Stop member ``m``: freeze it, write its ``result.json`` (status diverged)."""

@@ -1,4 +1,4 @@
-"""Grouped runs (issue #10): K independent SAC runs of one (task, variant) as one computation.
+"""Grouped runs: K independent SAC runs of one (task, variant) as one computation.
 
 :class:`GroupedSAC` holds the weights of K harness algorithms stacked along a leading member
 axis -- every ``nn.Linear`` of the actor (trunk and both heads), of the twin critics and of

@@ -246,6 +246,101 @@ class HarnessTrainer(IncrementalNullCheckMixin, OffPolicyTrainer):
         self._logger.log_update_data(asdict(update_stat), self._env_step)
 
 
+# ----------------------------------------------------------------------------- rows and results
+
+LOSS_COLUMNS = ("actor_loss", "critic1_loss", "critic2_loss", "alpha", "alpha_loss")
+
+
+def evaluation_row(
+    counters: tuple[int, int, int],
+    wall: float,
+    test: Any,
+    losses: dict[str, Any] | None,
+    alpha: float,
+) -> dict[str, Any]:
+    """One ``progress.csv`` row: (env step, update step, epoch), wall time, the evaluation's
+    return and length, and the last update's losses (``alpha`` alone before any update)."""
+    env_step, update_step, epoch = counters
+    row: dict[str, Any] = {
+        "env_step": env_step,
+        "update_step": update_step,
+        "epoch": epoch,
+        "wall_time_s": round(wall, 3),
+        "test_return_mean": float(test.returns_stat.mean),
+        "test_return_std": float(test.returns_stat.std),
+        "test_length_mean": float(test.lens_stat.mean),
+    }
+    if losses is not None:
+        row.update(losses)
+    else:
+        row["alpha"] = alpha
+    return row
+
+
+def last_test_of(row: dict[str, Any]) -> dict[str, Any]:
+    """The evaluation a ``result.json`` reports as final."""
+    return {
+        "mean": row["test_return_mean"],
+        "std": row["test_return_std"],
+        "env_step": row["env_step"],
+    }
+
+
+def print_evaluation(
+    row: dict[str, Any], trained: int, train_time: float, prefix: str = ""
+) -> None:
+    """The console line of one evaluation."""
+    speed = f"{trained / train_time:6.1f} steps/s" if train_time else "warm-up done"
+    print(
+        f"{prefix}env_step {row['env_step']:>8d} | test return {row['test_return_mean']:9.2f} "
+        f"+- {row['test_return_std']:7.2f} | length {row['test_length_mean']:6.1f} | {speed}",
+        flush=True,
+    )
+
+
+def result_record(
+    cfg: Config,
+    status: str,
+    reason: str | None,
+    *,
+    last_test: dict[str, Any],
+    best_reward: float,
+    rows: list[dict[str, str]],
+    last_step: int,
+    times: tuple[float, float, float],
+    refill_steps: int,
+    where: tuple[str, int, str],
+) -> dict[str, Any]:
+    """``result.json`` of a run: status, final and best return, speed, times (train, test,
+    wall) and where it ran (device, threads, env backend)."""
+    train_time, test_time, wall = times
+    best_row = max(rows, key=lambda r: float(r["test_return_mean"]), default=None)
+    trained = last_step - cfg.start_steps
+    return {
+        "status": status,
+        "reason": reason,
+        "task": cfg.task,
+        "dist": cfg.dist,
+        "ablation": sorted(cfg.ablation),
+        "variant": cfg.variant,
+        "seed": cfg.seed,
+        "final_return_mean": last_test.get("mean"),
+        "final_return_std": last_test.get("std"),
+        "final_env_step": last_test.get("env_step"),
+        "best_return_mean": best_reward,
+        "best_env_step": int(best_row["env_step"]) if best_row else None,
+        "last_step": last_step,
+        "steps_per_s": trained / train_time if train_time > 0 else None,
+        "train_time_s": round(train_time, 3),
+        "test_time_s": round(test_time, 3),
+        "wall_time_s": round(wall, 3),
+        "refill_steps": refill_steps,
+        "device": where[0],
+        "threads": where[1],
+        "env_backend": where[2],
+    }
+
+
 class Run:
     """Everything one run owns: config, envs, algorithm, buffer, collectors, trainer, files."""
 
@@ -361,68 +456,29 @@ class Run:
 
     # -- rows --------------------------------------------------------------------------------
     def record(self, trainer: HarnessTrainer, test: Any, training: Any) -> None:
-        t = {
-            "mean": float(test.returns_stat.mean),
-            "std": float(test.returns_stat.std),
-            "env_step": trainer._env_step,
-        }
-        self.last_test = t
-        row = {
-            "env_step": trainer._env_step,
-            "update_step": trainer._current_update_step,
-            "epoch": trainer._epoch,
-            "wall_time_s": round(self.wall_offset + time.time() - self.t0, 3),
-            "test_return_mean": t["mean"],
-            "test_return_std": t["std"],
-            "test_length_mean": float(test.lens_stat.mean),
-        }
+        losses = None
         if training is not None:
-            row.update(
-                actor_loss=training.actor_loss,
-                critic1_loss=training.critic1_loss,
-                critic2_loss=training.critic2_loss,
-                alpha=training.alpha,
-                alpha_loss=training.alpha_loss,
-            )
-        else:
-            row["alpha"] = self.algo.alpha.value
+            losses = {k: getattr(training, k) for k in LOSS_COLUMNS}
+        counters = (trainer._env_step, trainer._current_update_step, trainer._epoch)
+        wall = self.wall_offset + time.time() - self.t0
+        row = evaluation_row(counters, wall, test, losses, self.algo.alpha.value)
+        self.last_test = last_test_of(row)
         self.progress.append(row)
-        trained = trainer._env_step - self.cfg.start_steps
-        speed = f"{trained / self.train_time:6.1f} steps/s" if self.train_time else "warm-up done"
-        print(
-            f"env_step {trainer._env_step:>8d} | test return {t['mean']:9.2f} +- {t['std']:7.2f} "
-            f"| length {row['test_length_mean']:6.1f} | {speed}",
-            flush=True,
-        )
+        print_evaluation(row, trainer._env_step - self.cfg.start_steps, self.train_time)
 
     def result(self, trainer: HarnessTrainer, status: str, reason: str | None = None) -> dict:
-        trained = trainer._env_step - self.cfg.start_steps
-        best = trainer.best()
-        rows = self.progress.rows()
-        best_row = max(rows, key=lambda r: float(r["test_return_mean"]), default=None)
-        return {
-            "status": status,
-            "reason": reason,
-            "task": self.cfg.task,
-            "dist": self.cfg.dist,
-            "ablation": sorted(self.cfg.ablation),
-            "variant": self.cfg.variant,
-            "seed": self.cfg.seed,
-            "final_return_mean": self.last_test.get("mean"),
-            "final_return_std": self.last_test.get("std"),
-            "final_env_step": self.last_test.get("env_step"),
-            "best_return_mean": best["reward"],
-            "best_env_step": int(best_row["env_step"]) if best_row else None,
-            "last_step": trainer._env_step,
-            "steps_per_s": trained / self.train_time if self.train_time > 0 else None,
-            "train_time_s": round(self.train_time, 3),
-            "test_time_s": round(self.test_time, 3),
-            "wall_time_s": round(self.wall_offset + time.time() - self.t0, 3),
-            "refill_steps": self.refill_steps,
-            "device": str(self.device),
-            "threads": self.threads,
-            "env_backend": self.envs.backend,
-        }
+        return result_record(
+            self.cfg,
+            status,
+            reason,
+            last_test=self.last_test,
+            best_reward=trainer.best()["reward"],
+            rows=self.progress.rows(),
+            last_step=trainer._env_step,
+            times=(self.train_time, self.test_time, self.wall_offset + time.time() - self.t0),
+            refill_steps=self.refill_steps,
+            where=(str(self.device), self.threads, self.envs.backend),
+        )
 
     # -- main loop ---------------------------------------------------------------------------
     def train(self, resume_state: dict[str, Any] | None) -> int:

@@ -189,7 +189,7 @@ def test_tanh_normal_mode_is_the_density_argmax(loc: float, scale: float) -> Non
 
 
 def test_tanh_normal_mode_differs_from_median() -> None:
-    """At loc = 1, scale = 0.5 the peak is at 0.895, tanh(loc) = 0.762 (issue #11)."""
+    """At loc = 1, scale = 0.5 the peak is at 0.895, tanh(loc) = 0.762."""
     d = TanhNormal(torch.tensor([1.0]), torch.tensor([0.5]))
     assert float(d.mode) == pytest.approx(0.895219, abs=1e-6)
     assert float(d.median) == pytest.approx(0.761594, abs=1e-6)

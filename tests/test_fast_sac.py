@@ -34,7 +34,6 @@ from harness.envs import EnvBundle
 from harness.fast_sac import FastSAC, IncrementalNullCheckMixin
 from harness.run import DivergenceError, NoGradCollector, build_algorithm, install_gradient_checks
 from harness.seeding import seed_everything
-from tests.helpers import hopper_envs, random_replay
 
 ROOT = Path(__file__).resolve().parent.parent
 N_UPDATES = 50
@@ -43,17 +42,6 @@ N_UPDATES = 50
 def build_sac(cfg: Config, envs: EnvBundle, device: torch.device, fast: bool) -> SAC:
     """The harness's default update (``fast``) or ``--reference-update`` (Tianshou's SAC)."""
     return build_algorithm(dataclasses.replace(cfg, reference_update=not fast), envs, device)
-
-
-@pytest.fixture(scope="module")
-def envs() -> EnvBundle:
-    return hopper_envs()
-
-
-@pytest.fixture(scope="module")
-def replay(envs: EnvBundle) -> ReplayBuffer:
-    """1500 uniform-random Hopper transitions (with episode ends)."""
-    return random_replay(envs)
 
 
 def _pair(cfg: Config, envs: EnvBundle, fused: bool) -> tuple[SAC, FastSAC]:

@@ -37,22 +37,10 @@ from harness.envs import EnvBundle
 from harness.grouped import GroupBatch, GroupedSAC, gather_batch
 from harness.run import build_algorithm
 from harness.seeding import seed_everything
-from tests.helpers import hopper_envs, random_replay
 
 CPU = torch.device("cpu")
 N_UPDATES = 50
 SMALL = [32, 32]
-
-
-@pytest.fixture(scope="module")
-def envs() -> EnvBundle:
-    return hopper_envs()
-
-
-@pytest.fixture(scope="module")
-def replay(envs: EnvBundle) -> ReplayBuffer:
-    """1500 uniform-random Hopper transitions (with episode ends)."""
-    return random_replay(envs)
 
 
 def build(cfg: Config, envs: EnvBundle, seed: int) -> SAC:
