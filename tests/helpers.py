@@ -75,3 +75,22 @@ def random_replay(envs: Any, n: int = 1500) -> Any:
     collector.collect(n_step=n, random=True)
     assert buffer.terminated[: len(buffer)].any()
     return buffer
+
+
+def train_updates(algo: Any, buffer: Any, n: int, seed: int = 123) -> Any:
+    """``n`` updates of ``algo`` from a private copy of ``buffer`` (its sampler state
+    included) after ``torch.manual_seed(seed)``; the per-update loss statistics (n x 5)."""
+    import copy
+
+    import numpy as np
+    import torch
+    from tianshou.utils.torch_utils import policy_within_training_step
+
+    buffer = copy.deepcopy(buffer)
+    torch.manual_seed(seed)
+    rows = []
+    with policy_within_training_step(algo.policy):
+        for _ in range(n):
+            s = algo.update(buffer, 256)
+            rows.append([s.actor_loss, s.critic1_loss, s.critic2_loss, s.alpha, s.alpha_loss or 0])
+    return np.array(rows, dtype=np.float64)

@@ -27,13 +27,13 @@ import torch
 from tianshou.algorithm import SAC
 from tianshou.data import Batch, ReplayBuffer
 from tianshou.data.buffer.buffer_base import MalformedBufferError
-from tianshou.utils.torch_utils import policy_within_training_step
 
 from harness.config import Config
 from harness.envs import EnvBundle
 from harness.fast_sac import FastSAC, IncrementalNullCheckMixin
 from harness.run import DivergenceError, NoGradCollector, build_algorithm, install_gradient_checks
 from harness.seeding import seed_everything
+from tests.helpers import train_updates
 
 ROOT = Path(__file__).resolve().parent.parent
 N_UPDATES = 50
@@ -57,14 +57,7 @@ def _pair(cfg: Config, envs: EnvBundle, fused: bool) -> tuple[SAC, FastSAC]:
 
 def _train(algo: SAC, buffer: ReplayBuffer, n: int = N_UPDATES, seed: int = 123) -> np.ndarray:
     """``n`` updates from a private copy of ``buffer``; the per-update loss statistics."""
-    buffer = copy.deepcopy(buffer)
-    torch.manual_seed(seed)
-    rows = []
-    with policy_within_training_step(algo.policy):
-        for _ in range(n):
-            s = algo.update(buffer, 256)
-            rows.append([s.actor_loss, s.critic1_loss, s.critic2_loss, s.alpha, s.alpha_loss or 0])
-    return np.array(rows, dtype=np.float64)
+    return train_updates(algo, buffer, n, seed)
 
 
 def _params(algo: SAC) -> dict[str, torch.Tensor]:

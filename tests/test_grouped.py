@@ -30,13 +30,13 @@ import pytest
 import torch
 from tianshou.algorithm import SAC
 from tianshou.data import Batch, ReplayBuffer
-from tianshou.utils.torch_utils import policy_within_training_step
 
 from harness.config import Config
 from harness.envs import EnvBundle
 from harness.grouped import GroupBatch, GroupedSAC, gather_batch
 from harness.run import build_algorithm
 from harness.seeding import seed_everything
+from tests.helpers import train_updates
 
 CPU = torch.device("cpu")
 N_UPDATES = 50
@@ -84,14 +84,7 @@ def losses(stats: Any) -> np.ndarray:
 
 def train_fast(algo: SAC, buffer: ReplayBuffer, n: int, seed: int = 123) -> np.ndarray:
     """``n`` FastSAC updates from a private copy of ``buffer`` (its sampler state included)."""
-    buffer = copy.deepcopy(buffer)
-    torch.manual_seed(seed)
-    rows = []
-    with policy_within_training_step(algo.policy):
-        for _ in range(n):
-            s = algo.update(buffer, 256)
-            rows.append([s.actor_loss, s.critic1_loss, s.critic2_loss, s.alpha, s.alpha_loss or 0])
-    return np.array(rows, dtype=np.float64)
+    return train_updates(algo, buffer, n, seed)
 
 
 def train_k1(group: GroupedSAC, buffer: ReplayBuffer, n: int, seed: int = 123) -> np.ndarray:
