@@ -24,6 +24,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
+from harness.cli import EXIT_USAGE, OneLineParser
 from harness.render import (
     gl_environ,
     pick_gl_backend,
@@ -34,7 +35,7 @@ from harness.render import (
 )
 
 PROG = "evaluate.py"
-EXIT_OK, EXIT_USAGE = 0, 2
+EXIT_OK = 0
 VIDEO_EXTENSIONS = (".mp4", ".gif")
 IDENTITY = {
     "task": str,
@@ -117,14 +118,9 @@ class _Formatter(argparse.ArgumentDefaultsHelpFormatter, argparse.RawDescription
         return super()._get_help_string(action)
 
 
-class _Parser(argparse.ArgumentParser):
-    def error(self, message: str) -> None:  # one line, exit 2, no usage dump
-        self.exit(EXIT_USAGE, f"{self.prog}: error: {message}\n")
-
-
 def build_parser() -> argparse.ArgumentParser:
     """The CLI of ``evaluate.py``."""
-    p = _Parser(
+    p = OneLineParser(
         prog=PROG,
         description="Re-evaluate a run of mujoco_sac.py; optionally write a video / filmstrip.",
         epilog=EPILOG,

@@ -65,6 +65,7 @@ from typing import Any
 import numpy as np
 
 import paper_results as paper
+from harness.cli import OneLineParser
 
 #: The columns this script needs.
 REQUIRED_COLUMNS = ("env_step", "test_return_mean")
@@ -942,9 +943,7 @@ def ablation_groups(
 
 def build_parser() -> argparse.ArgumentParser:
     """Command-line interface of ``plot.py``."""
-    p = argparse.ArgumentParser(
-        description="Fig. 1, Fig. 2, Table 2 and rliable aggregates from a run tree."
-    )
+    p = OneLineParser(description="Fig. 1, Fig. 2, Table 2 and rliable aggregates from a run tree.")
     p.add_argument("--root", default="experiments", help="run tree (default: experiments)")
     p.add_argument("--out", default=None, help="output dir (default: {root}/figures)")
     p.add_argument("--bootstrap-reps", type=int, default=2000, help="bootstrap reps (2000)")

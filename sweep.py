@@ -9,16 +9,23 @@ Grids (see ``paper_results.py``):
   ablation and with ``--ablation no_clip``, ``non_concave``, ``softplus`` x
   seeds 0-4 (20 runs).
 
-Every run writes ``{logdir}/{task}/{variant}/seed_{n}/`` (``progress.csv``,
-``config.json`` and, once it has ended, ``result.json``); its console output
-goes to ``{logdir}/logs/{task}_{variant}_seed{n}.log``. The sweep is
-idempotent: a run with a ``result.json`` is skipped, an unfinished one (a
-``config.json`` but no ``result.json``) is relaunched with ``--resume``.
+The seeds of one (task, variant) are trained in one process,
+``mujoco_sac.py --seeds 0 1 2 3 4`` (``--group-size K``: K seeds a process;
+``1``: one ``--seed`` process per run). ``--jobs`` counts processes.
 
-Exit codes of a training run: 0 finished, 2 bad input, 3 diverged (recorded
-as ``diverged``, not a failure of the sweep), anything else a crash. The sweep
-itself exits 1 if any run failed (after all the others have ended), 2 on bad
-arguments, 130 when interrupted, 0 otherwise.
+Every run writes ``{logdir}/{task}/{variant}/seed_{n}/`` (``progress.csv``,
+``config.json`` and, once it has ended, ``result.json``); a process's console
+output goes to ``{logdir}/logs/{task}_{variant}_seed{n}.log`` (a group's:
+``…_seeds0-1-2-3-4.log``). The sweep is idempotent: a run with a
+``result.json`` is skipped, an unfinished one (a ``config.json`` but no
+``result.json``) is relaunched with ``--resume``, a group member with the
+seeds its ``config.json`` records.
+
+Exit codes of a training process: 0 finished, 2 bad input, 3 some run
+diverged (recorded as ``diverged``, not a failure of the sweep), anything else
+a crash. Each run's status is read from its ``result.json``; a run without one
+failed. The sweep itself exits 1 if any run failed (after all the others have
+ended), 2 on bad arguments, 130 when interrupted, 0 otherwise.
 
 The trainer command is ``python mujoco_sac.py`` (the interpreter running this
 script); ``--train-cmd`` or the ``SAC_TRAIN_CMD`` environment variable replace
@@ -39,6 +46,8 @@ from pathlib import Path
 from typing import Any, TextIO
 
 import paper_results as paper
+from harness.cli import OneLineParser
+from harness.io import GROUP_CHECKPOINT
 
 REPO_ROOT = Path(__file__).resolve().parent
 TRAIN_CMD_ENV = "SAC_TRAIN_CMD"
@@ -50,7 +59,7 @@ EXIT_DIVERGED = 3
 
 #: Flags that the sweep sets itself and that may not be passed after ``--``.
 RESERVED_FLAGS = frozenset(
-    {"--task", "--dist", "--seed", "--ablation", "--logdir", "--resume", "--overwrite"}
+    {"--task", "--dist", "--seed", "--seeds", "--ablation", "--logdir", "--resume", "--overwrite"}
 )
 
 
@@ -152,25 +161,51 @@ def run_state(run_dir: Path) -> str:
     return "new"
 
 
+def recorded_group(run_dir: Path) -> tuple[int, ...] | None:
+    """The seeds of the group an unfinished run was trained in (``"group"`` in its
+    ``config.json``, written by ``mujoco_sac.py --seeds``), or ``None`` for a single run."""
+    seeds = (read_json(run_dir / "config.json") or {}).get("group")
+    if isinstance(seeds, list) and len(seeds) > 1 and all(type(s) is int for s in seeds):
+        return tuple(seeds)
+    return None
+
+
 @dataclass
-class Job:
-    """A planned run: what to do (``skip``/``run``/``resume``) and the command."""
+class RunOutcome:
+    """What the sweep did with one run and how it ended."""
 
     spec: RunSpec
     action: str
-    cmd: list[str]
-    log: Path
-    threads: int
     result: dict[str, Any] | None = None
     status: str = "pending"
     note: str = ""
-    duration_s: float | None = None
-    rc: int | None = None
 
     @property
     def failed(self) -> bool:
         """Whether the run counts as a failure of the sweep."""
         return self.status == "failed"
+
+
+@dataclass
+class Job:
+    """One trainer process: a single run (``--seed``) or a group of runs of one
+    (task, variant) trained together (``--seeds``)."""
+
+    runs: list[RunOutcome]
+    action: str
+    cmd: list[str]
+    log: Path
+    threads: int
+    duration_s: float | None = None
+    rc: int | None = None
+
+    @property
+    def name(self) -> str:
+        """``task/variant/seed_n`` or ``task/variant/seeds_a,b,…``."""
+        spec = self.runs[0].spec
+        seeds = ",".join(str(r.spec.seed) for r in self.runs)
+        kind = "seed" if len(self.runs) == 1 else "seeds"
+        return f"{spec.task}/{spec.variant}/{kind}_{seeds}"
 
 
 def train_command(cli_value: str | None = None) -> list[str]:
@@ -192,62 +227,119 @@ def _threads_in(extra: Sequence[str]) -> int | None:
     return None
 
 
+def _chunks(items: Sequence[RunSpec], size: int) -> list[list[RunSpec]]:
+    """``items`` in consecutive chunks of ``size`` (``0``: one chunk)."""
+    size = size or len(items)
+    return [list(items[i : i + size]) for i in range(0, len(items), size)]
+
+
+def _processes(
+    specs: Sequence[RunSpec], root: Path, group_size: int
+) -> tuple[list[RunOutcome], list[tuple[str, list[RunSpec], list[int]]]]:
+    """Skipped runs, and the processes to launch as (action, runs, seeds of ``--seeds``).
+
+    Finished runs are skipped. An unfinished member of a group resumes with the seeds its
+    ``config.json`` records, in that order, while the group checkpoint is there (its other
+    members come along even when outside ``specs``); otherwise its unfinished members start
+    again as a group. New runs of one (task, variant) are grouped ``group_size`` at a time
+    (``0``: all), ``1`` being one process per run.
+    """
+    skipped: list[RunOutcome] = []
+    procs: list[tuple[str, list[RunSpec], list[int]]] = []
+    resumed: set[RunSpec] = set()
+    cells: dict[tuple[str, str], list[RunSpec]] = {}
+    for spec in specs:
+        state = run_state(spec.run_dir(root))
+        if state == "done":
+            skipped.append(RunOutcome(spec, "skip"))
+        elif state == "new":
+            cells.setdefault((spec.task, spec.variant), []).append(spec)
+        elif spec not in resumed:
+            group = recorded_group(spec.run_dir(root))
+            if group is None:
+                procs.append(("resume", [spec], [spec.seed]))
+                resumed.add(spec)
+                continue
+            members = [RunSpec(spec.task, spec.dist, s, spec.ablation) for s in group]
+            todo = [m for m in members if run_state(m.run_dir(root)) != "done"]
+            first = members[0].run_dir(root)
+            seeds = list(group) if (first / GROUP_CHECKPOINT).exists() else [m.seed for m in todo]
+            procs.append(("resume", todo, seeds))
+            resumed.update(todo)
+    for cell in cells.values():
+        fresh = [s for s in cell if s not in resumed]
+        procs += [("run", chunk, [s.seed for s in chunk]) for chunk in _chunks(fresh, group_size)]
+    return skipped, procs
+
+
 def plan(
     specs: Sequence[RunSpec],
     root: Path,
     base_cmd: Sequence[str],
     threads: int,
     extra: Sequence[str] = (),
-) -> list[Job]:
-    """Decide for each run whether to skip, start or resume it, and build its command.
+    group_size: int = 0,
+) -> tuple[list[RunOutcome], list[Job]]:
+    """Every run's outcome record, and the processes to launch with their commands.
 
-    A run whose ``result.json`` exists is skipped (its status is taken from
-    that file); one with ``config.json`` only gets ``--resume``.
+    A run whose ``result.json`` exists is skipped (its status is taken from that file); an
+    unfinished one gets ``--resume``; see :func:`_processes` for the grouping.
     """
     extra_threads = _threads_in(extra)
     n_threads = extra_threads if extra_threads is not None else threads
+    skipped, procs = _processes(specs, root, group_size)
+    for run in skipped:
+        run.result = read_json(run.spec.run_dir(root) / "result.json")
+        if run.result is None:
+            run.status, run.note = "unknown", "result.json unreadable; delete it to rerun"
+        else:
+            run.status = str(run.result.get("status", "unknown"))
     jobs = []
-    for spec in specs:
-        run_dir = spec.run_dir(root)
-        state = run_state(run_dir)
+    for action, members, seeds in procs:
+        spec = members[0]
         cmd = [*base_cmd, *spec.train_args(), "--logdir", str(root)]
+        log = spec.log_path(root)
+        if len(seeds) > 1:
+            at = cmd.index("--seed")
+            cmd[at : at + 2] = ["--seeds", *map(str, seeds)]
+            log = log.with_name(f"{spec.task}_{spec.variant}_seeds{'-'.join(map(str, seeds))}.log")
         if extra_threads is None:
             cmd += ["--threads", str(threads)]
-        job = Job(spec, "run", cmd, spec.log_path(root), n_threads)
-        if state == "done":
-            job.action = "skip"
-            job.result = read_json(run_dir / "result.json")
-            if job.result is None:
-                job.status = "unknown"
-                job.note = "result.json unreadable; delete it to rerun"
-            else:
-                job.status = str(job.result.get("status", "unknown"))
-        elif state == "unfinished":
-            job.action = "resume"
+        if action == "resume":
             cmd.append("--resume")
         cmd += list(extra)
-        jobs.append(job)
-    return jobs
+        runs = [RunOutcome(m, action) for m in members]
+        jobs.append(Job(runs, action, cmd, log, n_threads))
+    records = {r.spec: r for r in skipped} | {r.spec: r for j in jobs for r in j.runs}
+    ordered = [records.pop(s) for s in specs if s in records]
+    return ordered + list(records.values()), jobs
 
 
 def classify(job: Job, rc: int, duration_s: float, root: Path) -> None:
-    """Record the outcome of a finished process on ``job`` (status, result, note)."""
+    """Record the outcome of a finished process on each of its runs.
+
+    A run's status is its ``result.json``'s when the process wrote one; otherwise the
+    exit code says why it failed.
+    """
     job.rc = rc
     job.duration_s = duration_s
-    job.result = read_json(job.spec.run_dir(root) / "result.json")
-    if rc == EXIT_FINISHED:
-        if job.result is None:
-            job.status, job.note = "failed", "exit 0 but no result.json"
-        else:
-            job.status = str(job.result.get("status", "finished"))
-    elif rc == EXIT_DIVERGED:
-        job.status, job.note = "diverged", "exit 3 (NaN)"
-    elif rc == EXIT_BAD_INPUT:
-        job.status, job.note = "failed", "bad input (exit 2)"
+    if rc == EXIT_BAD_INPUT:
+        why = "bad input (exit 2)"
     elif rc < 0:
-        job.status, job.note = "failed", f"killed by signal {-rc}"
+        why = f"killed by signal {-rc}"
+    elif rc in (EXIT_FINISHED, EXIT_DIVERGED):
+        why = f"exit {rc} but no result.json"
     else:
-        job.status, job.note = "failed", f"crashed (exit {rc})"
+        why = f"crashed (exit {rc})"
+    for run in job.runs:
+        run.result = (
+            None if rc == EXIT_BAD_INPUT else read_json(run.spec.run_dir(root) / "result.json")
+        )
+        if run.result is None:
+            run.status, run.note = "failed", why
+        else:
+            run.status = str(run.result.get("status", "finished"))
+            run.note = "NaN (exit 3)" if run.status == "diverged" else ""
 
 
 def _fmt_duration(seconds: float | None) -> str:
@@ -259,65 +351,60 @@ def _fmt_duration(seconds: float | None) -> str:
     return f"{h}h{m:02d}m{s:02d}s" if h else f"{m}m{s:02d}s"
 
 
-def _fmt_return(job: Job) -> str:
-    value = (job.result or {}).get("final_return_mean")
+def _fmt_return(run: RunOutcome) -> str:
+    value = (run.result or {}).get("final_return_mean")
     return f"{value:.1f}" if isinstance(value, (int, float)) else "-"
 
 
-def _fmt_step(job: Job) -> str:
-    value = (job.result or {}).get("final_env_step")
+def _fmt_step(run: RunOutcome) -> str:
+    value = (run.result or {}).get("final_env_step")
     return str(value) if value is not None else "-"
 
 
-def status_line(job: Job, index: int, total: int) -> str:
-    """One-line live status of a finished run."""
+def status_lines(job: Job, index: int, total: int) -> list[str]:
+    """Live status of a finished process: one line per run, numbered from ``index``."""
     width = len(str(total))
-    line = (
-        f"[{index:>{width}}/{total}] {job.spec.task} {job.spec.variant} "
-        f"seed {job.spec.seed}: {job.status}  final {_fmt_return(job)} "
-        f"@ {_fmt_step(job)}  ({_fmt_duration(job.duration_s)})"
-    )
-    if job.status == "failed":
-        line += f"  {job.note}; log: {job.log}"
-    elif job.note:
-        line += f"  {job.note}"
-    return line
+    lines = []
+    for i, run in enumerate(job.runs):
+        line = (
+            f"[{index + i:>{width}}/{total}] {run.spec.task} {run.spec.variant} "
+            f"seed {run.spec.seed}: {run.status}  final {_fmt_return(run)} "
+            f"@ {_fmt_step(run)}  ({_fmt_duration(job.duration_s)})"
+        )
+        if run.status == "failed":
+            line += f"  {run.note}; log: {job.log}"
+        elif run.note:
+            line += f"  {run.note}"
+        lines.append(line)
+    return lines
 
 
-def summary_table(jobs: Sequence[Job]) -> str:
+def summary_table(runs: Sequence[RunOutcome], jobs: Sequence[Job]) -> str:
     """Plain-text table of all runs of the sweep plus the per-status counts."""
-    header = [
-        "task",
-        "variant",
-        "seed",
-        "action",
-        "status",
-        "final",
-        "env_step",
-        "time",
-    ]
+    time_of = {id(r): j.duration_s for j in jobs for r in j.runs}
+    header = ["task", "variant", "seed", "action", "status", "final", "env_step", "time"]
     rows = [
         [
-            j.spec.task,
-            j.spec.variant,
-            str(j.spec.seed),
-            j.action,
-            j.status,
-            _fmt_return(j),
-            _fmt_step(j),
-            _fmt_duration(j.duration_s),
+            r.spec.task,
+            r.spec.variant,
+            str(r.spec.seed),
+            r.action,
+            r.status,
+            _fmt_return(r),
+            _fmt_step(r),
+            _fmt_duration(time_of.get(id(r))),
         ]
-        for j in jobs
+        for r in runs
     ]
     widths = [max(len(r[i]) for r in [header, *rows]) for i in range(len(header))]
     lines = ["  ".join(c.ljust(w) for c, w in zip(r, widths)).rstrip() for r in [header, *rows]]
     lines.insert(1, "  ".join("-" * w for w in widths))
     counts: dict[str, int] = {}
-    for j in jobs:
-        counts[j.status] = counts.get(j.status, 0) + 1
-    skipped = sum(j.action == "skip" for j in jobs)
+    for r in runs:
+        counts[r.status] = counts.get(r.status, 0) + 1
+    skipped = sum(r.action == "skip" for r in runs)
     parts = ", ".join(f"{n} {s}" for s, n in sorted(counts.items()))
-    lines.append(f"{len(jobs)} runs: {parts} ({skipped} skipped as already ended)")
+    lines.append(f"{len(runs)} runs: {parts} ({skipped} skipped as already ended)")
     return "\n".join(lines)
 
 
@@ -380,7 +467,8 @@ def run_local(
                 proc.wait()
             fh.close()
             classify(job, proc.returncode, time.monotonic() - t0, root)
-            job.note = "interrupted"
+            for run in job.runs:
+                run.note = "interrupted"
         raise
 
 
@@ -459,7 +547,9 @@ def run_ray(
                 rc, duration = ray.get(done[0])
             except Exception as exc:  # noqa: BLE001 - a lost worker is a failed run
                 classify(job, 1, time.monotonic() - t0, root)
-                job.note = f"ray task error: {type(exc).__name__}: {exc}"[:300]
+                for run in job.runs:
+                    if run.failed:
+                        run.note = f"ray task error: {type(exc).__name__}: {exc}"[:300]
             else:
                 classify(job, rc, duration, root)
             on_done(job)
@@ -470,7 +560,7 @@ def run_ray(
 def build_parser() -> argparse.ArgumentParser:
     """Argument parser of the sweep (arguments after ``--`` are passed to each run)."""
     cores = os.cpu_count() or 1
-    p = argparse.ArgumentParser(
+    p = OneLineParser(
         prog="run_all.sh",
         description="Run the paper's grid (Fig. 1/Table 2) or the Ant-v4 ablation "
         "(Fig. 2) with mujoco_sac.py. Arguments after '--' go to every run.",
@@ -491,13 +581,21 @@ def build_parser() -> argparse.ArgumentParser:
         "--jobs",
         type=int,
         default=cores,
-        help=f"concurrent local runs (default: os.cpu_count() = {cores})",
+        help=f"concurrent local processes (default: os.cpu_count() = {cores})",
     )
     p.add_argument(
         "--threads",
         type=int,
         default=None,
-        help="--threads of each run (default: max(1, cpu_count // jobs))",
+        help="--threads of each process (default: max(1, cpu_count // jobs))",
+    )
+    p.add_argument(
+        "--group-size",
+        type=int,
+        default=0,
+        metavar="K",
+        help="seeds of one (task, variant) trained in one process with --seeds, K at a time "
+        "(default 0: all of them; 1: one process per run)",
     )
     p.add_argument("--dry-run", action="store_true", help="print the commands and exit")
     p.add_argument("--train-cmd", default=None, help=f"trainer command (or ${TRAIN_CMD_ENV})")
@@ -526,6 +624,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         parser.error(f"set by the sweep, not allowed after '--': {' '.join(bad)}")
     if args.jobs < 1:
         parser.error("--jobs must be >= 1")
+    if args.group_size < 0:
+        parser.error("--group-size must be >= 0")
+    if args.seeds and len(set(args.seeds)) != len(args.seeds):
+        parser.error(f"--seeds repeat: {' '.join(map(str, args.seeds))}")
     if args.ablations and not args.ablation:
         parser.error("--ablations needs --ablation")
     if args.ray_address and not args.ray:
@@ -541,28 +643,28 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     root = Path(args.logdir).resolve()
     specs = expand_grid(args.tasks, args.dists, args.seeds, args.ablation, args.ablations)
-    jobs = plan(specs, root, train_command(args.train_cmd), threads, extra)
-    todo = [j for j in jobs if j.action != "skip"]
-    n_skip = len(jobs) - len(todo)
-    n_resume = sum(j.action == "resume" for j in jobs)
+    runs, jobs = plan(specs, root, train_command(args.train_cmd), threads, extra, args.group_size)
+    n_skip = sum(r.action == "skip" for r in runs)
+    n_resume = sum(r.action == "resume" for r in runs)
     mode = (
         f"ray ({args.ray_address or 'local'})"
         if args.ray
-        else f"local, {min(args.jobs, max(1, len(todo)))} at a time"
+        else f"local, {min(args.jobs, max(1, len(jobs)))} at a time"
     )
     print(
-        f"sweep: {len(jobs)} runs in {root}: {n_skip} already ended (skipped), "
-        f"{n_resume} to resume, {len(todo) - n_resume} new; {mode}; "
-        f"--threads {todo[0].threads if todo else threads} per run",
+        f"sweep: {len(runs)} runs in {root}: {n_skip} already ended (skipped), "
+        f"{n_resume} to resume, {len(runs) - n_skip - n_resume} new; "
+        f"{len(jobs)} processes, {mode}; "
+        f"--threads {jobs[0].threads if jobs else threads} per process",
         flush=True,
     )
 
     if args.dry_run:
+        for run in runs:
+            if run.action == "skip":
+                print(f"# skip {run.spec.name}: {run.status} {run.note}".rstrip())
         for job in jobs:
-            if job.action == "skip":
-                print(f"# skip {job.spec.name}: {job.status} {job.note}".rstrip())
-            else:
-                print(shlex.join(job.cmd))
+            print(shlex.join(job.cmd))
         return 0
 
     if args.ray:
@@ -575,55 +677,63 @@ def main(argv: Sequence[str] | None = None) -> int:
             )
             return 2
 
-    counter = [0]
+    counter = [1]
+    n_todo = len(runs) - n_skip
 
     def on_done(job: Job) -> None:
-        counter[0] += 1
-        print(status_line(job, counter[0], len(todo)), flush=True)
+        for line in status_lines(job, counter[0], n_todo):
+            print(line, flush=True)
+        counter[0] += len(job.runs)
 
     interrupted = False
     try:
         if args.ray:
-            run_ray(todo, root, on_done, args.ray_address, args.gpus_per_run)
+            run_ray(jobs, root, on_done, args.ray_address, args.gpus_per_run)
         else:
-            run_local(todo, args.jobs, root, on_done)
+            run_local(jobs, args.jobs, root, on_done)
     except KeyboardInterrupt:
         interrupted = True
         print("sweep: interrupted", file=sys.stderr)
 
     print()
-    print(summary_table(jobs))
-    _write_summary(jobs, root)
+    print(summary_table(runs, jobs))
+    _write_summary(runs, jobs, root)
     if interrupted:
         return 130
-    failed = [j for j in jobs if j.failed]
+    log_of = {id(r): j.log for j in jobs for r in j.runs}
+    failed = [r for r in runs if r.failed]
     if failed:
         print(f"sweep: {len(failed)} run(s) failed:", file=sys.stderr)
-        for j in failed:
-            print(f"  {j.spec.name}: {j.note} (log: {j.log})", file=sys.stderr)
+        for r in failed:
+            print(f"  {r.spec.name}: {r.note} (log: {log_of[id(r)]})", file=sys.stderr)
         return 1
     return 0
 
 
-def _write_summary(jobs: Sequence[Job], root: Path) -> None:
-    """Write ``{root}/logs/sweep_summary.json`` (one record per run of this sweep)."""
-    records = [
-        {
-            "task": j.spec.task,
-            "variant": j.spec.variant,
-            "seed": j.spec.seed,
-            "action": j.action,
-            "status": j.status,
-            "returncode": j.rc,
-            "duration_s": j.duration_s,
-            "note": j.note,
-            "log": str(j.log),
-            "command": j.cmd,
-            "final_return_mean": (j.result or {}).get("final_return_mean"),
-            "final_env_step": (j.result or {}).get("final_env_step"),
-        }
-        for j in jobs
-    ]
+def _write_summary(runs: Sequence[RunOutcome], jobs: Sequence[Job], root: Path) -> None:
+    """Write ``{root}/logs/sweep_summary.json``: one record per run of this sweep, with the
+    return code, duration, log and command of the process that ran it (``null`` if skipped)."""
+    job_of = {id(r): j for j in jobs for r in j.runs}
+    records = []
+    for r in runs:
+        job = job_of.get(id(r))
+        records.append(
+            {
+                "task": r.spec.task,
+                "variant": r.spec.variant,
+                "seed": r.spec.seed,
+                "action": r.action,
+                "status": r.status,
+                "returncode": job.rc if job else None,
+                "duration_s": job.duration_s if job else None,
+                "note": r.note,
+                "log": str(job.log) if job else None,
+                "command": job.cmd if job else None,
+                "group": [g.spec.seed for g in job.runs] if job and len(job.runs) > 1 else None,
+                "final_return_mean": (r.result or {}).get("final_return_mean"),
+                "final_env_step": (r.result or {}).get("final_env_step"),
+            }
+        )
     path = root / "logs" / "sweep_summary.json"
     try:
         path.parent.mkdir(parents=True, exist_ok=True)

@@ -15,6 +15,7 @@ from typing import Any
 
 from distributions.beta import AD_BACKENDS
 from distributions.registry import FAMILIES
+from harness.cli import OneLineParser
 
 PAPER_TASKS = ("Ant-v4", "HalfCheetah-v4", "Hopper-v4", "Walker2d-v4")
 
@@ -113,15 +114,10 @@ def count(text: str) -> int:
 count.__name__ = "integer"  # argparse: "invalid integer value: '1.5e3.5'"
 
 
-class _Parser(argparse.ArgumentParser):
-    def error(self, message: str) -> None:  # one line, exit 2, no usage dump
-        self.exit(2, f"{self.prog}: error: {message}\n")
-
-
 def build_parser() -> argparse.ArgumentParser:
     """The CLI; defaults are Table 3 of the paper."""
     d = Config()
-    p = _Parser(
+    p = OneLineParser(
         prog="mujoco_sac.py",
         description="SAC with Beta/Normal/TanhNormal policies on MuJoCo (Della Libera, 2023).",
         formatter_class=argparse.ArgumentDefaultsHelpFormatter,

@@ -94,7 +94,7 @@ from harness.grouped import (
     default_generator,
     gather_batch,
 )
-from harness.io import ProgressCSV, check_writable, read_json, write_json
+from harness.io import GROUP_CHECKPOINT, ProgressCSV, check_writable, read_json, write_json
 from harness.run import (
     DIVERGENCE,
     EXIT_DIVERGED,
@@ -112,7 +112,6 @@ from harness.run import (
 )
 from harness.seeding import derive_seed, rng_state, seed_everything, set_rng_state
 
-GROUP_CHECKPOINT = "group_checkpoint.pt"
 GROUP_FORMAT = 1
 
 

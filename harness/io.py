@@ -13,6 +13,9 @@ import tempfile
 from collections.abc import Callable, Iterable
 from typing import Any, BinaryIO
 
+#: The checkpoint of a group of runs (``--seeds``), kept in its first member's directory.
+GROUP_CHECKPOINT = "group_checkpoint.pt"
+
 PROGRESS_COLUMNS = (
     "env_step",
     "update_step",

@@ -31,7 +31,8 @@ import argparse, json, os, sys, time
 p = argparse.ArgumentParser()
 p.add_argument("--task", required=True)
 p.add_argument("--dist", required=True)
-p.add_argument("--seed", type=int, required=True)
+p.add_argument("--seed", type=int)
+p.add_argument("--seeds", type=int, nargs="+")
 p.add_argument("--ablation", nargs="*", default=[])
 p.add_argument("--logdir", default="experiments")
 p.add_argument("--threads", type=int, default=0)
@@ -40,41 +41,61 @@ p.add_argument("--total-steps", type=int, default=20000)
 p.add_argument("--epoch-steps", type=int, default=5000)
 p.add_argument("--start-steps", type=int, default=10000)
 args = p.parse_args()
+if (args.seed is None) == (args.seeds is None):
+    sys.exit("stub: exactly one of --seed and --seeds")
+seeds = args.seeds or [args.seed]
 variant = "-".join([args.dist, *sorted(args.ablation)])
-run_dir = os.path.join(args.logdir, args.task, variant, f"seed_{args.seed}")
-key = f"{args.task}/{variant}/{args.seed}"
-what = json.loads(os.environ.get("STUB_BEHAVIOUR", "{}")).get(key, "finish")
-print(f"stub trainer {key} resume={args.resume} threads={args.threads}", flush=True)
-if what == "bad_input":
+behaviour = json.loads(os.environ.get("STUB_BEHAVIOUR", "{}"))
+
+
+def run_dir(seed):
+    return os.path.join(args.logdir, args.task, variant, f"seed_{seed}")
+
+
+keys = [f"{args.task}/{variant}/{s}" for s in seeds]
+print(f"stub trainer {' '.join(keys)} resume={args.resume} threads={args.threads}", flush=True)
+if any(behaviour.get(k) == "bad_input" for k in keys):
     print("mujoco_sac.py: error: bad input", file=sys.stderr)
     sys.exit(2)
-os.makedirs(run_dir, exist_ok=True)
-with open(os.path.join(run_dir, "calls.txt"), "a") as fh:
-    fh.write(json.dumps(sys.argv[1:]) + "\n")
-with open(os.path.join(run_dir, "config.json"), "w") as fh:
-    json.dump({"task": args.task, "dist": args.dist, "ablation": args.ablation,
-               "seed": args.seed, "total_steps": args.total_steps}, fh)
+for seed in seeds:
+    os.makedirs(run_dir(seed), exist_ok=True)
+    with open(os.path.join(run_dir(seed), "calls.txt"), "a") as fh:
+        fh.write(json.dumps(sys.argv[1:]) + "\n")
+    config = {"task": args.task, "dist": args.dist, "ablation": args.ablation,
+              "seed": seed, "total_steps": args.total_steps}
+    if args.seeds:
+        config["group"] = seeds
+    with open(os.path.join(run_dir(seed), "config.json"), "w") as fh:
+        json.dump(config, fh)
+if args.seeds and behaviour.get("checkpoint"):
+    open(os.path.join(run_dir(seeds[0]), "group_checkpoint.pt"), "w").close()
 time.sleep(float(os.environ.get("STUB_SLEEP", "0")))
-steps = list(range(args.start_steps, args.total_steps + 1, args.epoch_steps))
-if what == "diverge":
-    steps = steps[:2]
-with open(os.path.join(run_dir, "progress.csv"), "w") as fh:
-    fh.write("env_step,update_step,epoch,wall_time_s,test_return_mean,test_return_std,"
-             "test_length_mean,actor_loss,critic1_loss,critic2_loss,alpha,alpha_loss\n")
-    for i, s in enumerate(steps):
-        fh.write(f"{s},{s - args.start_steps},{i},0.1,{100.0 * i + args.seed},1,1000,,,,0.2,\n")
-if what == "crash":
-    print("Traceback: boom", file=sys.stderr)
-    sys.exit(1)
-status = "diverged" if what == "diverge" else "finished"
-final = 100.0 * (len(steps) - 1) + args.seed
-with open(os.path.join(run_dir, "result.json"), "w") as fh:
-    json.dump({"status": status, "task": args.task, "variant": variant, "seed": args.seed,
-               "final_return_mean": final, "final_return_std": 1.0,
-               "final_env_step": steps[-1], "best_return_mean": final,
-               "best_env_step": steps[-1], "steps_per_s": 1000.0,
-               "last_step": steps[-1]}, fh)
-sys.exit(3 if what == "diverge" else 0)
+rc = 0
+for seed, key in zip(seeds, keys):
+    what = behaviour.get(key, "finish")
+    if os.path.exists(os.path.join(run_dir(seed), "result.json")):
+        continue
+    steps = list(range(args.start_steps, args.total_steps + 1, args.epoch_steps))
+    if what == "diverge":
+        steps = steps[:2]
+    with open(os.path.join(run_dir(seed), "progress.csv"), "w") as fh:
+        fh.write("env_step,update_step,epoch,wall_time_s,test_return_mean,test_return_std,"
+                 "test_length_mean,actor_loss,critic1_loss,critic2_loss,alpha,alpha_loss\n")
+        for i, s in enumerate(steps):
+            fh.write(f"{s},{s - args.start_steps},{i},0.1,{100.0 * i + seed},1,1000,,,,0.2,\n")
+    if what == "crash":
+        print("Traceback: boom", file=sys.stderr)
+        sys.exit(1)
+    status = "diverged" if what == "diverge" else "finished"
+    rc = max(rc, 3 if what == "diverge" else 0)
+    final = 100.0 * (len(steps) - 1) + seed
+    with open(os.path.join(run_dir(seed), "result.json"), "w") as fh:
+        json.dump({"status": status, "task": args.task, "variant": variant, "seed": seed,
+                   "final_return_mean": final, "final_return_std": 1.0,
+                   "final_env_step": steps[-1], "best_return_mean": final,
+                   "best_env_step": steps[-1], "steps_per_s": 1000.0,
+                   "last_step": steps[-1]}, fh)
+sys.exit(rc)
 """
 
 
@@ -148,18 +169,39 @@ def test_dry_run_prints_commands(tmp_path: Path, stub_env: dict[str, str]) -> No
     proc = run_all(["--dry-run", "--logdir", "exp"], stub_env, tmp_path)
     assert proc.returncode == 0, proc.stderr
     cmds = commands(proc.stdout)
-    assert len(cmds) == 80
+    assert len(cmds) == 16  # one process per (task, dist), its 5 seeds grouped
+    assert "80 runs" in proc.stdout and "16 processes" in proc.stdout
     assert cmds[0][:2] == [sys.executable, str(REPO / "mujoco_sac.py")]
+    assert all(c[c.index("--seeds") + 1 : c.index("--seeds") + 6] == list("01234") for c in cmds)
+    assert all("--seed" not in c for c in cmds)
+    cells = {(c[c.index("--task") + 1], c[c.index("--dist") + 1]) for c in cmds}
+    assert cells == {(t, d) for t in paper.TASKS for d in paper.DISTS}
     assert all(c[c.index("--logdir") + 1] == str(tmp_path / "exp") for c in cmds)
     cores = os.cpu_count() or 1
     assert all(c[c.index("--threads") + 1] == str(max(1, cores // cores)) for c in cmds)
     assert not (tmp_path / "exp").exists()  # a dry run writes nothing
 
+    proc = run_all(["--dry-run", "--group-size", "1"], stub_env, tmp_path)
+    cmds = commands(proc.stdout)
+    assert len(cmds) == 80 and all("--seeds" not in c for c in cmds)
+    assert sorted(int(c[c.index("--seed") + 1]) for c in cmds) == sorted(list(range(5)) * 16)
+
     proc = run_all(["--dry-run", "--ablation"], stub_env, tmp_path)
     cmds = commands(proc.stdout)
-    assert len(cmds) == 20
-    assert sum("--ablation" in c for c in cmds) == 15
+    assert len(cmds) == 4
+    assert sum("--ablation" in c for c in cmds) == 3
     assert {c[c.index("--ablation") + 1] for c in cmds if "--ablation" in c} == set(paper.ABLATIONS)
+
+    proc = run_all(["--dry-run", "--seeds", "0", "1", "2", "--group-size", "2"], stub_env, tmp_path)
+    cmds = commands(proc.stdout)
+    assert len(cmds) == 32
+    assert sum("--seeds" in c for c in cmds) == 16
+    assert all(
+        c[c.index("--seeds") + 1 : c.index("--seeds") + 3] == ["0", "1"]
+        for c in cmds
+        if "--seeds" in c
+    )
+    assert all(c[c.index("--seed") + 1] == "2" for c in cmds if "--seed" in c)
 
     proc = run_all(
         [
@@ -179,7 +221,7 @@ def test_dry_run_prints_commands(tmp_path: Path, stub_env: dict[str, str]) -> No
         tmp_path,
     )
     cmds = commands(proc.stdout)
-    assert len(cmds) == 8
+    assert len(cmds) == 4
     assert all(c[-2:] == ["--total-steps", "20000"] for c in cmds)
     assert all(c[c.index("--threads") + 1] == str(cores) for c in cmds)
 
@@ -195,6 +237,11 @@ def test_reserved_or_bad_arguments_exit_2(tmp_path: Path, stub_env: dict[str, st
     assert proc.returncode == 2
     proc = run_all(["--dry-run", "--jobs", "0"], stub_env, tmp_path)
     assert proc.returncode == 2
+    proc = run_all(["--dry-run", "--", "--seeds", "3"], stub_env, tmp_path)
+    assert proc.returncode == 2 and "--seeds" in proc.stderr
+    for bad in (["--group-size", "-1"], ["--seeds", "1", "1"]):
+        proc = run_all(["--dry-run", *bad], stub_env, tmp_path)
+        assert proc.returncode == 2 and proc.stderr.count("\n") <= 3, proc.stderr
 
 
 # ------------------------------------------------------------- local runs
@@ -264,7 +311,9 @@ def test_failure_exits_nonzero_after_the_others_and_diverged_is_recorded(
             "Hopper-v4/beta_ad/1": "bad_input",
         }
     )
-    proc = run_all([*GRID, "--logdir", str(exp), "--jobs", "1"], stub_env, tmp_path)
+    proc = run_all(
+        [*GRID, "--logdir", str(exp), "--jobs", "1", "--group-size", "1"], stub_env, tmp_path
+    )
     assert proc.returncode == 1, proc.stdout + proc.stderr
     # the remaining run was still run to completion after the failures
     assert (exp / "Hopper-v4" / "beta_omt" / "seed_1" / "result.json").exists()
@@ -289,11 +338,86 @@ def test_failure_exits_nonzero_after_the_others_and_diverged_is_recorded(
     # rerun: the crashed run (config.json, no result.json) resumes, the bad-input
     # one (nothing written) starts afresh; diverged and finished runs are skipped
     stub_env["STUB_BEHAVIOUR"] = "{}"
-    proc = run_all([*GRID, "--logdir", str(exp), "--jobs", "2"], stub_env, tmp_path)
+    proc = run_all(
+        [*GRID, "--logdir", str(exp), "--jobs", "2", "--group-size", "1"], stub_env, tmp_path
+    )
     assert proc.returncode == 0, proc.stdout + proc.stderr
     assert "2 already ended (skipped), 1 to resume, 1 new" in proc.stdout
     assert calls(exp / "Hopper-v4" / "beta_ad" / "seed_0")[-1][-1] == "--resume"
     assert "4 runs: 1 diverged, 3 finished" in proc.stdout
+
+
+def test_grouped_sweep_one_process_per_cell(tmp_path: Path, stub_env: dict[str, str]) -> None:
+    exp = tmp_path / "exp"
+    stub_env["STUB_BEHAVIOUR"] = json.dumps({"Hopper-v4/beta_omt/1": "diverge"})
+    grid = ["--tasks", "Hopper-v4", "--dists", "beta_ad", "beta_omt", "--seeds", "0", "1", "2"]
+    proc = run_all([*grid, "--logdir", str(exp), "--jobs", "2"], stub_env, tmp_path)
+    assert proc.returncode == 0, proc.stdout + proc.stderr  # a diverged member is no failure
+    assert "6 runs" in proc.stdout and "2 processes" in proc.stdout
+    for variant in ("beta_ad", "beta_omt"):
+        group = [calls(exp / "Hopper-v4" / variant / f"seed_{s}") for s in (0, 1, 2)]
+        assert group[0] == group[1] == group[2] and len(group[0]) == 1
+        cmd = group[0][0]
+        assert cmd[cmd.index("--seeds") + 1 : cmd.index("--seeds") + 4] == ["0", "1", "2"]
+    logs = sorted(p.name for p in (exp / "logs").glob("*.log"))
+    assert logs == ["Hopper-v4_beta_ad_seeds0-1-2.log", "Hopper-v4_beta_omt_seeds0-1-2.log"]
+    assert len([ln for ln in proc.stdout.splitlines() if ln.startswith("[")]) == 6
+    assert "beta_omt seed 1: diverged" in proc.stdout
+    assert "6 runs: 1 diverged, 5 finished" in proc.stdout
+    summary = {
+        (r["variant"], r["seed"]): r
+        for r in json.loads((exp / "logs" / "sweep_summary.json").read_text())
+    }
+    assert summary[("beta_omt", 1)]["returncode"] == 3 and summary[("beta_omt", 1)]["group"] == [
+        0,
+        1,
+        2,
+    ]
+    assert summary[("beta_omt", 0)]["status"] == "finished"
+
+
+def test_grouped_crash_resumes_the_recorded_group(tmp_path: Path, stub_env: dict[str, str]) -> None:
+    exp = tmp_path / "exp"
+    cell = exp / "Hopper-v4" / "beta_omt"
+    grid = ["--tasks", "Hopper-v4", "--dists", "beta_omt", "--logdir", str(exp)]
+    stub_env["STUB_BEHAVIOUR"] = json.dumps({"Hopper-v4/beta_omt/1": "crash", "checkpoint": True})
+    proc = run_all([*grid, "--seeds", "0", "1", "2"], stub_env, tmp_path)
+    assert proc.returncode == 1
+    assert "beta_omt seed 0: finished" in proc.stdout
+    assert "beta_omt seed 1: failed" in proc.stdout and "crashed (exit 1)" in proc.stdout
+    assert (
+        "beta_omt seed 2: failed" in proc.stdout and "3 runs: 2 failed, 1 finished" in proc.stdout
+    )
+
+    # a narrower sweep still resumes the whole recorded group from its checkpoint
+    stub_env["STUB_BEHAVIOUR"] = "{}"
+    proc = run_all([*grid, "--seeds", "2", "--dry-run"], stub_env, tmp_path)
+    (cmd,) = commands(proc.stdout)
+    assert cmd[cmd.index("--seeds") + 1 : cmd.index("--seeds") + 4] == ["0", "1", "2"]
+    assert cmd.count("--resume") == 1
+    assert "2 runs" in proc.stdout and "2 to resume" in proc.stdout
+
+    # without the group checkpoint only the unfinished members restart, as a group
+    (cell / "seed_0" / "group_checkpoint.pt").unlink()
+    proc = run_all([*grid, "--seeds", "0", "1", "2", "3"], stub_env, tmp_path)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert "1 already ended (skipped), 2 to resume, 1 new" in proc.stdout
+    resumed = calls(cell / "seed_1")[-1]
+    assert resumed == calls(cell / "seed_2")[-1] and resumed[-1] == "--resume"
+    assert resumed[resumed.index("--seeds") + 1 : resumed.index("--seeds") + 3] == ["1", "2"]
+    (fresh,) = calls(cell / "seed_3")
+    assert fresh[fresh.index("--seed") + 1] == "3" and "--resume" not in fresh
+    assert "4 runs: 4 finished (1 skipped as already ended)" in proc.stdout
+
+
+def test_grouped_bad_input_fails_every_member(tmp_path: Path, stub_env: dict[str, str]) -> None:
+    exp = tmp_path / "exp"
+    stub_env["STUB_BEHAVIOUR"] = json.dumps({"Hopper-v4/normal/1": "bad_input"})
+    grid = ["--tasks", "Hopper-v4", "--dists", "normal", "--seeds", "0", "1", "--logdir", str(exp)]
+    proc = run_all(grid, stub_env, tmp_path)
+    assert proc.returncode == 1
+    assert proc.stdout.count("bad input (exit 2)") == 2 and "2 run(s) failed" in proc.stderr
+    assert "Hopper-v4_normal_seeds0-1.log" in proc.stderr
 
 
 def test_only_diverged_is_not_a_failure(tmp_path: Path, stub_env: dict[str, str]) -> None:
@@ -352,6 +476,7 @@ def test_ray_local_two_runs(tmp_path: Path, stub_env: dict[str, str]) -> None:
             "beta_omt",
             "--seeds",
             "0",
+            "1",
             "--threads",
             "1",
             "--logdir",
@@ -363,11 +488,16 @@ def test_ray_local_two_runs(tmp_path: Path, stub_env: dict[str, str]) -> None:
     )
     assert proc.returncode == 0, proc.stdout + proc.stderr
     assert "ray (local)" in proc.stdout
+    assert "2 processes" in proc.stdout  # Ray groups the seeds as the local sweep does
     ad = exp / "Hopper-v4" / "beta_ad" / "seed_0"
     assert json.loads((ad / "result.json").read_text())["status"] == "finished"
-    assert calls(ad)[0][calls(ad)[0].index("--threads") + 1] == "1"
+    (cmd,) = calls(ad)
+    assert cmd[cmd.index("--threads") + 1] == "1" and cmd[cmd.index("--seeds") + 1 :][:2] == [
+        "0",
+        "1",
+    ]
     omt = json.loads((exp / "Hopper-v4" / "beta_omt" / "seed_0" / "result.json").read_text())
     assert omt["status"] == "diverged"
-    log = (exp / "logs" / "Hopper-v4_beta_ad_seed0.log").read_text()
-    assert "(ray)" in log and "stub trainer Hopper-v4/beta_ad/0" in log
-    assert "2 runs: 1 diverged, 1 finished" in proc.stdout
+    log = (exp / "logs" / "Hopper-v4_beta_ad_seeds0-1.log").read_text()
+    assert "(ray)" in log and "stub trainer Hopper-v4/beta_ad/0 Hopper-v4/beta_ad/1" in log
+    assert "4 runs: 1 diverged, 3 finished" in proc.stdout
