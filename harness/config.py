@@ -63,6 +63,7 @@ class Config:
     reference_update: bool = False
     fused_adam: bool = False
     keep_buffer: bool = False
+    precision: str = "fp32"
 
     @property
     def variant(self) -> str:
@@ -86,6 +87,9 @@ class Config:
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
 
+
+#: ``--precision`` values: the update's hidden layers in float32 or bfloat16.
+PRECISIONS = ("fp32", "bf16")
 
 SEED_MAX = 2**31 - 2
 """Largest ``--seed``: EnvPool takes int32 seeds and the test envs get ``seed + 1``."""
@@ -189,6 +193,13 @@ def build_parser() -> argparse.ArgumentParser:
         help="fused Adam kernel: faster, agrees with Tianshou to ~1e-7 per step, not bitwise",
     )
     a(
+        "--precision",
+        choices=PRECISIONS,
+        default=d.precision,
+        help="bf16: hidden layers of the update's passes in bfloat16 (fp32 master weights, "
+        "output layers, Q, losses, alpha and distributions); --seeds only",
+    )
+    a(
         "--keep-buffer",
         action="store_true",
         help="keep the replay buffer of a finished run (to continue it to more --total-steps)",
@@ -201,8 +212,9 @@ def _require(cond: bool, message: str) -> None:
         raise UsageError(message)
 
 
-def validate(cfg: Config) -> Config:
-    """Check a config for impossible values; raises :class:`UsageError`."""
+def validate(cfg: Config, members: int = 1) -> Config:
+    """Check a config for impossible values (``members``: runs in the process, each with its
+    own buffer and networks); raises :class:`UsageError`."""
     _require(cfg.dist in FAMILIES, f"unknown dist {cfg.dist!r}; choose from {sorted(FAMILIES)}")
     allowed = FAMILIES[cfg.dist].ablations
     for opt in cfg.ablation:
@@ -265,7 +277,7 @@ def validate(cfg: Config) -> Config:
         f"--batch-size ({cfg.batch_size}) must not exceed --buffer-size ({cfg.buffer_size})",
     )
     obs_dim, act_dim = _check_task(cfg.task)
-    _check_memory(cfg, obs_dim, act_dim)
+    _check_memory(cfg, obs_dim, act_dim, members)
     _check_device(cfg.device)
     return cfg
 
@@ -290,8 +302,9 @@ def _check_task(task: str) -> tuple[int, int]:
     return int(obs_dim), int(math.prod(space.shape))
 
 
-def _check_memory(cfg: Config, obs_dim: int, act_dim: int) -> None:
-    """Refuse a replay buffer or networks larger than this machine's memory.
+def _check_memory(cfg: Config, obs_dim: int, act_dim: int, members: int = 1) -> None:
+    """Refuse replay buffers or networks (``members`` of each) larger than this machine's
+    memory.
 
     Tianshou allocates the buffer whole (obs, obs_next, act as float64 plus reward, flags and
     index arrays: ~8 bytes a value). The networks: actor and two critics with Adam's two
@@ -301,15 +314,16 @@ def _check_memory(cfg: Config, obs_dim: int, act_dim: int) -> None:
         memory = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
     except (ValueError, OSError, AttributeError):
         return
-    buffer = cfg.buffer_size * 8 * (2 * obs_dim + act_dim + 6)
+    buffer = members * cfg.buffer_size * 8 * (2 * obs_dim + act_dim + 6)
+    runs = f" x {members} runs" if members > 1 else ""
     _require(
         buffer <= memory,
-        f"--buffer-size {cfg.buffer_size} needs about {buffer / 2**30:.3g} GiB, more than this "
-        f"machine's {memory / 2**30:.3g} GiB",
+        f"--buffer-size {cfg.buffer_size}{runs} needs about {buffer / 2**30:.3g} GiB, more than "
+        f"this machine's {memory / 2**30:.3g} GiB",
     )
     widths = [obs_dim + act_dim, *cfg.hidden_sizes, max(1, 2 * act_dim)]
     weights = sum((a + 1) * b for a, b in zip(widths, widths[1:], strict=False))
-    networks = 4 * weights * (3 * 3 + 2)
+    networks = members * 4 * weights * (3 * 3 + 2)
     _require(
         networks <= memory,
         f"--hidden-sizes {' '.join(map(str, cfg.hidden_sizes))} needs about "
@@ -353,9 +367,14 @@ def parse_command(argv: Sequence[str] | None = None) -> Command:
         for seed in seeds:
             _require(0 <= seed <= SEED_MAX, f"--seeds must be in [0, {SEED_MAX}], got {seed}")
         ns["seed"] = seeds[0]
-    elif ns["seed"] is None:
-        ns["seed"] = Config().seed
-    return Command(validate(Config(**ns)), seeds, noise)
+        _require(not ns["reference_update"], "--reference-update is for single runs, not --seeds")
+    else:
+        _require(
+            ns["precision"] == "fp32", "--precision bf16 needs --seeds (use --seeds N for one run)"
+        )
+        if ns["seed"] is None:
+            ns["seed"] = Config().seed
+    return Command(validate(Config(**ns), members=len(seeds or [0])), seeds, noise)
 
 
 def parse_config(argv: Sequence[str] | None = None) -> Config:

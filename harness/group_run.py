@@ -273,6 +273,7 @@ class GroupRun:
             [m.algo for m in self.members],
             noise=noise,
             generators=generators if noise == "per_member" else None,
+            precision=cfg.precision,
         )
         self.env_step = self.epoch = self.update_step = 0
         self.wall_offset = 0.0

@@ -57,8 +57,11 @@ sampling (torch's and Beta-AD's samplers must not see NaN). Not covered: Beta-AD
 derivative check inside the sampler (``NonFiniteGradientError``, only reachable with
 ``--ablation non_concave`` and the TFP backend) raises for the whole group.
 
-Status: this is the update engine only. The CLI's ``--seeds`` (per-member environments,
-replay buffers, evaluation, outputs, checkpoints, sweep grouping) does not use it yet.
+Precision. ``precision="bf16"`` (``--precision bf16``) runs the hidden layers of the update's
+passes in bfloat16 (:func:`stacked_mlp`); everything the losses are made of stays float32.
+
+:mod:`harness.group_run` drives it: per-member environments, replay buffers, evaluation,
+outputs and checkpoints.
 """
 
 from __future__ import annotations
@@ -82,6 +85,8 @@ from harness.fast_sac import FastSAC, critic_layers
 from harness.policy import DistributionActor, FamilySACPolicy
 
 Noise = Literal["shared", "per_member"]
+#: The dtype of the update's hidden layers per ``--precision`` (``None``: float32 throughout).
+PRECISION_DTYPES: dict[str, torch.dtype | None] = {"fp32": None, "bf16": torch.bfloat16}
 ADAM_KEYS = ("lr", "betas", "eps", "weight_decay", "amsgrad", "maximize", "foreach")
 ADAM_KEYS += ("capturable", "differentiable", "fused", "decoupled_weight_decay")
 
@@ -264,14 +269,30 @@ def stacked_linear(
 
 
 def stacked_mlp(
-    x: torch.Tensor, params: Sequence[torch.Tensor], relus: Sequence[bool], exact: bool
+    x: torch.Tensor,
+    params: Sequence[torch.Tensor],
+    relus: Sequence[bool],
+    exact: bool,
+    hidden_dtype: torch.dtype | None = None,
+    last_hidden: bool = False,
 ) -> torch.Tensor:
-    """Apply stacked layers ``params = [w0, b0, w1, b1, ...]`` with ReLUs after ``relus``."""
+    """Apply stacked layers ``params = [w0, b0, w1, b1, ...]`` with ReLUs after ``relus``.
+
+    ``hidden_dtype`` (``--precision bf16``): the hidden layers -- every layer but the last,
+    and the last too when ``last_hidden`` (an actor trunk, whose output feeds the heads) --
+    run in that dtype on casts of the fp32 weights, inputs and biases (the casts are part of
+    the graph, so the gradients reach the fp32 weights as fp32); the output is float32.
+    """
+    n = len(relus)
     for i, relu in enumerate(relus):
-        x = stacked_linear(x, params[2 * i], params[2 * i + 1], exact)
+        w, b = params[2 * i], params[2 * i + 1]
+        if hidden_dtype is not None and (i < n - 1 or last_hidden):
+            x = torch.baddbmm(b.to(hidden_dtype), x.to(hidden_dtype), w.to(hidden_dtype))
+        else:
+            x = stacked_linear(x.float(), w, b, exact)
         if relu:  # in place on the fresh output, as harness.fast_sac.mlp_forward
             x = torch.relu_(x)
-    return x
+    return x.float()
 
 
 @dataclass(frozen=True)
@@ -364,6 +385,10 @@ class GroupedSAC(nn.Module):
     :param noise: ``"shared"`` (one draw for all members) or ``"per_member"`` (each member
         samples from ``generators[k]``; see the module docstring).
     :param exact_narrow_layers: see :func:`stacked_linear`.
+    :param precision: ``"fp32"``, or ``"bf16"``: the hidden layers of every forward and
+        backward pass of :meth:`update` in bfloat16 (:func:`stacked_mlp`); parameters, Adam,
+        the actor heads, the critics' output layers, Q-values, targets, losses, alpha and the
+        distributions stay float32, and :meth:`act` (collection, evaluation) runs in float32.
     """
 
     def __init__(
@@ -372,13 +397,24 @@ class GroupedSAC(nn.Module):
         noise: Noise = "shared",
         generators: Sequence[torch.Generator] | None = None,
         exact_narrow_layers: bool = True,
+        precision: str = "fp32",
     ) -> None:
         super().__init__()
+        if precision not in PRECISION_DTYPES:
+            raise ValueError(
+                f"unknown precision {precision!r}; choose from {list(PRECISION_DTYPES)}"
+            )
         if not algos:
             raise ValueError("a group needs at least one member")
         self.k = len(algos)
         self.spec = self._check_members(algos)
         self.exact = exact_narrow_layers
+        if precision not in PRECISION_DTYPES:
+            raise ValueError(
+                f"unknown precision {precision!r}; choose from {list(PRECISION_DTYPES)}"
+            )
+        self.precision = precision
+        self.hidden_dtype: torch.dtype | None = None  # float32 everywhere outside update()
         self.tau, self.gamma = algos[0].tau, algos[0].gamma
         self.check_finite = self.spec.check_finite
         self._stack_networks(algos)
@@ -560,7 +596,10 @@ class GroupedSAC(nn.Module):
         """Raw head outputs ``[K, B, A]`` each for observations ``[K, B, *obs_shape]``."""
         params = list(self.actor)
         n = len(self.trunk_relus)
-        features = stacked_mlp(obs.flatten(2), params[: 2 * n], self.trunk_relus, self.exact)
+        trunk = params[: 2 * n]
+        features = stacked_mlp(
+            obs.flatten(2), trunk, self.trunk_relus, self.exact, self.hidden_dtype, True
+        )
         raw1 = stacked_linear(features, params[2 * n], params[2 * n + 1], self.exact)
         raw2 = stacked_linear(features, params[2 * n + 2], params[2 * n + 3], self.exact)
         return raw1, raw2
@@ -576,7 +615,7 @@ class GroupedSAC(nn.Module):
         out = []
         for net in nets:
             params = [p.detach() for p in net] if detach else list(net)
-            out.append(stacked_mlp(x, params, self.critic_relus, self.exact))
+            out.append(stacked_mlp(x, params, self.critic_relus, self.exact, self.hidden_dtype))
         return out[0], out[1]
 
     def sample(
@@ -638,7 +677,15 @@ class GroupedSAC(nn.Module):
         return ((q * alive).double() * self.gamma + rew64).to(torch.float32)
 
     def update(self, batch: GroupBatch) -> GroupedStats:
-        """One SAC gradient step of every active member (``FastSAC.update`` per member)."""
+        """One SAC gradient step of every active member (``FastSAC.update`` per member; with
+        ``precision="bf16"`` its hidden layers in bfloat16)."""
+        self.hidden_dtype = PRECISION_DTYPES[self.precision]
+        try:
+            return self._update(batch)
+        finally:
+            self.hidden_dtype = None
+
+    def _update(self, batch: GroupBatch) -> GroupedStats:
         bad = ~self.active.cpu()
         with torch.no_grad():
             target, ok = self.target_values(batch.obs_next)

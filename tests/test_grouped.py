@@ -53,10 +53,13 @@ def generators(k: int, base: int = 100) -> list[torch.Generator]:
     return [torch.Generator().manual_seed(base + i) for i in range(k)]
 
 
-def make_group(cfg: Config, envs: EnvBundle, k: int, noise: str = "shared") -> GroupedSAC:
+def make_group(
+    cfg: Config, envs: EnvBundle, k: int, noise: str = "shared", precision: str = "fp32"
+) -> GroupedSAC:
     """Members seeded 0..k-1; per-member noise from generators seeded 100..100+k-1."""
     gens = generators(k) if noise == "per_member" else None
-    return GroupedSAC([build(cfg, envs, s) for s in range(k)], noise=noise, generators=gens)
+    algos = [build(cfg, envs, s) for s in range(k)]
+    return GroupedSAC(algos, noise=noise, generators=gens, precision=precision)
 
 
 def batches(buffer: ReplayBuffer, k: int, n: int, seed: int = 5) -> list[GroupBatch]:
@@ -257,16 +260,23 @@ def _run(group: GroupedSAC, data: list[GroupBatch], seed: int = 3) -> dict[str, 
 
 
 ISOLATION = [
-    ("tanh_normal", "shared", 1),
-    ("normal", "shared", 1),
-    ("beta_omt", "per_member", 0),
+    ("tanh_normal", "shared", 1, "fp32"),
+    ("normal", "shared", 1, "fp32"),
+    ("beta_omt", "per_member", 0, "fp32"),
+    ("beta_omt", "per_member", 2, "bf16"),
 ]
 
 
 @pytest.mark.parametrize("what", ["data", "params"])
-@pytest.mark.parametrize("dist,noise,j", ISOLATION)
+@pytest.mark.parametrize("dist,noise,j,precision", ISOLATION)
 def test_members_are_isolated(
-    envs: EnvBundle, replay: ReplayBuffer, dist: str, noise: str, j: int, what: str
+    envs: EnvBundle,
+    replay: ReplayBuffer,
+    dist: str,
+    noise: str,
+    j: int,
+    precision: str,
+    what: str,
 ) -> None:
     """K = 3: perturbing member j's mini-batches (or its parameters) leaves the gradients and
     every tensor of the other members bitwise unchanged after 3 updates (same torch seed).
@@ -280,7 +290,8 @@ def test_members_are_isolated(
     """
     cfg = Config(dist=dist, hidden_sizes=SMALL)
     data = batches(replay, 3, 3)
-    ref, pert = make_group(cfg, envs, 3, noise), make_group(cfg, envs, 3, noise)
+    ref = make_group(cfg, envs, 3, noise, precision)
+    pert = make_group(cfg, envs, 3, noise, precision)
     if what == "params":
         _perturb_params(pert, j)
     else:
@@ -400,3 +411,52 @@ def test_shared_noise_group_matches_single_runs_statistically(
     assert (rel(grouped, one) <= 2 * rel(other, one)).all()
     means_g, means_1 = grouped.mean(0)[:, 1:], one.mean(0)[:, 1:]
     np.testing.assert_allclose(means_g, means_1, rtol=0.05)
+
+
+# ---------------------------------------------------------------------------- bf16
+
+
+def test_bf16_update_is_close_to_fp32_and_keeps_fp32_state(
+    envs: EnvBundle, replay: ReplayBuffer
+) -> None:
+    """``precision="bf16"``: the update's hidden layers run in bfloat16, nothing else.
+
+    Same members, same mini-batch, same torch seed: the first update's losses and gradients
+    differ from fp32 (so the bf16 path ran) by what bfloat16's 8-bit mantissa allows
+    (relative 2e-2 on losses, gradient cosine above 0.99); every parameter, target, alpha and
+    Adam moment stays float32; acting (outside the update) is float32 and bitwise fp32's.
+    """
+    cfg = Config(dist="beta_omt", hidden_sizes=[256, 256])
+    fp32, bf16 = (
+        make_group(cfg, envs, 2, "per_member"),
+        make_group(cfg, envs, 2, "per_member", "bf16"),
+    )
+    obs = torch.as_tensor(replay.obs[:8], dtype=torch.float32).expand(2, 8, -1)
+    assert torch.equal(fp32.act(obs, True), bf16.act(obs, True))
+    (batch,) = batches(replay, 2, 1)
+    torch.manual_seed(0)
+    lf = losses(fp32.update(batch))
+    torch.manual_seed(0)
+    lb = losses(bf16.update(batch))
+    assert not np.array_equal(lf, lb)
+    np.testing.assert_allclose(lb[:, :3], lf[:, :3], rtol=2e-2)
+    for name, g32 in grads(fp32).items():
+        g16 = grads(bf16)[name]
+        assert g16.dtype == torch.float32
+        cos = torch.nn.functional.cosine_similarity(g32.flatten(), g16.flatten(), dim=0)
+        assert cos > 0.99, (name, float(cos))
+    assert all(t.dtype == torch.float32 for t in group_tensors(bf16).values())
+    assert bf16.hidden_dtype is None and bf16.act(obs, True).dtype == torch.float32
+
+
+def test_bf16_needs_seeds_and_is_recorded(tmp_path: Any) -> None:
+    from harness.config import UsageError, parse_command
+
+    with pytest.raises(UsageError, match="--precision bf16 needs --seeds"):
+        parse_command(["--precision", "bf16", "--seed", "1"])
+    with pytest.raises(UsageError, match="--reference-update"):
+        parse_command(["--seeds", "0", "1", "--reference-update"])
+    cmd = parse_command(["--precision", "bf16", "--seeds", "0", "1"])
+    assert cmd.config.precision == "bf16" and cmd.config.to_dict()["precision"] == "bf16"
+    with pytest.raises(ValueError, match="unknown precision"):
+        GroupedSAC([], precision="fp16")
