@@ -4,6 +4,7 @@
     python benchmarks/throughput.py                          # Hopper-v4, stock vs beta_omt etc.
     python benchmarks/throughput.py --variants stock beta_omt:reference beta_omt beta_omt:fused
     python benchmarks/throughput.py --variants stock beta_omt:rescan beta_omt --sweep 2
+    python benchmarks/throughput.py --variants stock beta_omt beta_omt:group5 beta_omt:group5-bf16
     python benchmarks/throughput.py --quick                  # smoke test, well under a minute
 
 What is timed: after a uniform-random warm-up of ``--warmup`` transitions (collected once and
@@ -27,6 +28,12 @@ Variants (``--variants``):
   ``SAC.update``); ``rescan``: Tianshou's ``SAC.update`` *and* Tianshou's whole-buffer NaN
   rescan after every step (Tianshou's trainer as it ships).
 
+* ``DIST:groupK`` / ``DIST:groupK-bf16`` -- ``mujoco_sac.py --seeds 0 .. K-1`` (``GroupRun``,
+  per-member noise, fp32 or ``--precision bf16``): each timed step is one environment step of
+  every member and one grouped update; "steps/s per run" is per member, "in all" is K times
+  that. The summary adds the K = 5 goals these variants allow and each variant's fraction of
+  the matrix-product bound (282 M multiply-adds per run-step at the measured 256^3 rate).
+
 Measurements are interleaved: every repetition runs every variant once, in an order rotated by
 one per repetition, so a change in machine load hits all variants alike; each row records
 ``os.getloadavg()`` before and after. The summary gives medians and each variant's ratio to
@@ -48,9 +55,11 @@ import csv
 import json
 import math
 import os
+import re
 import statistics
 import subprocess
 import sys
+import tempfile
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -91,15 +100,30 @@ class Variant:
     update: str = "default"
     fast_trainer: bool = True
     ad_backend: str = "tfp"
+    group: int = 0
+    precision: str = "fp32"
+
+    @property
+    def members(self) -> int:
+        """Runs trained by one measurement (1 unless grouped)."""
+        return max(1, self.group)
+
+
+GROUP_MODE = re.compile(r"group(\d+)(?:-(fp32|bf16))?$")
+"""``:groupK`` / ``:groupK-bf16``: ``mujoco_sac.py --seeds`` with K members (``GroupRun``)."""
 
 
 def parse_variant(spec: str) -> Variant:
-    """``stock`` or ``DIST[@AD_BACKEND][+ABLATION...][:default|:fused|:reference|:rescan]``."""
+    """``stock`` or ``DIST[@AD_BACKEND][+ABLATION...][:default|:fused|:reference|:rescan|
+    :groupK|:groupK-bf16]``."""
     if spec == "stock":
         return Variant("stock", stock=True)
     base, _, mode = spec.partition(":")
     mode = mode or "default"
-    if mode not in MODES:
+    grouped = GROUP_MODE.match(mode)
+    if grouped and int(grouped.group(1)) < 1:
+        raise SystemExit(f"throughput.py: bad variant {spec!r} (a group needs K >= 1)")
+    if not grouped and mode not in MODES:
         raise SystemExit(f"throughput.py: bad variant {spec!r} (suffixes: {', '.join(MODES)})")
     dist, *ablation = base.split("+")
     dist, _, backend = dist.partition("@")
@@ -111,7 +135,7 @@ def parse_variant(spec: str) -> Variant:
 
     if dist not in FAMILIES:
         raise SystemExit(f"throughput.py: unknown dist {dist!r}; choose from {sorted(FAMILIES)}")
-    update, fast_trainer = MODES[mode]
+    update, fast_trainer = MODES["default" if grouped else mode]
     return Variant(
         f"{base}:{mode}",
         dist=dist,
@@ -119,6 +143,8 @@ def parse_variant(spec: str) -> Variant:
         update=update,
         fast_trainer=fast_trainer,
         ad_backend=backend or "tfp",
+        group=int(grouped.group(1)) if grouped else 0,
+        precision=(grouped.group(2) or "fp32") if grouped else "fp32",
     )
 
 
@@ -185,6 +211,7 @@ def config_for(v: Variant, s: Settings) -> Any:
         ad_backend=v.ad_backend,
         reference_update=v.update == "reference",
         fused_adam=v.update == "fused",
+        precision=v.precision,
     )
 
 
@@ -376,6 +403,92 @@ def measure(
     }
 
 
+def measure_group(
+    v: Variant, s: Settings, warm: Any, profile_to: Path | None = None
+) -> dict[str, Any]:
+    """Like :func:`measure` for ``mujoco_sac.py --seeds 0 .. K-1``: a ``GroupRun`` whose
+    members' buffers hold the warm-up, ``s.steps`` timed group steps (one env step of every
+    member and one ``GroupedSAC.update``). steps/s is per member; evaluation is not timed."""
+    import torch
+
+    from harness.group_run import GroupRun
+
+    cfg = config_for(v, s)
+    cfg.test_episodes, cfg.checkpoint = 1, False
+    with tempfile.TemporaryDirectory(prefix="throughput-group-") as tmp:
+        cfg.logdir = tmp
+        run = GroupRun(cfg, list(range(v.group)), "per_member")
+        for m in run.members:
+            m.buffer.update(warm)
+            fill_buffer(m.buffer, s.buffer_fill)
+            m.train_collector.reset(reset_buffer=False)
+            m.added = len(m.buffer)
+        run.env_step = s.warmup
+        update_s = [0.0]
+        inner = run.group.update
+
+        def timed_update(batch: Any) -> Any:
+            t = time.perf_counter()
+            out = inner(batch)
+            update_s[0] += time.perf_counter() - t
+            return out
+
+        run.group.update = timed_update  # type: ignore[method-assign]
+        torch.set_num_threads(s.threads)
+        for _ in range(s.burn_in):
+            run._step()
+        update_s[0] = 0.0
+        profiler = cProfile.Profile() if profile_to is not None else None
+        load_before = os.getloadavg()
+        cpu0, t0 = time.process_time(), time.perf_counter()
+        if profiler is not None:
+            profiler.enable()
+        for _ in range(s.steps):
+            run._step()
+        if profiler is not None:
+            profiler.disable()
+        train_s, cpu_s = time.perf_counter() - t0, time.process_time() - cpu0
+        load_after = os.getloadavg()
+        if profiler is not None and profile_to is not None:
+            profile_to.parent.mkdir(parents=True, exist_ok=True)
+            profiler.dump_stats(str(profile_to))
+        if len(run.running()) != v.group:
+            raise RuntimeError(f"{v.label}: a member diverged during the measurement")
+    return {
+        "variant": v.label,
+        "members": v.group,
+        "precision": v.precision,
+        "steps": s.steps,
+        "train_s": round(train_s, 4),
+        "steps_per_s": round(s.steps / train_s, 3),
+        "total_steps_per_s": round(v.group * s.steps / train_s, 3),
+        "update_ms": round(1e3 * update_s[0] / s.steps, 3),
+        "other_ms": round(1e3 * (train_s - update_s[0]) / s.steps, 3),
+        "buffer_len": len(run.members[0].buffer),
+        "eval_episodes": 0,
+        "eval_s": float("nan"),
+        "eval_env_steps": 0,
+        "threads": s.threads,
+        "cpu_share": round(cpu_s / train_s, 3),
+        "load1_before": round(load_before[0], 2),
+        "load1_after": round(load_after[0], 2),
+        "load5_after": round(load_after[1], 2),
+        "load15_after": round(load_after[2], 2),
+    }
+
+
+def measure_variant(
+    v: Variant, s: Settings, warm: Any, before_timing: Any = None, profile_to: Path | None = None
+) -> dict[str, Any]:
+    """:func:`measure_group` for a grouped variant, else :func:`measure` (K = 1 columns)."""
+    if v.group:
+        if before_timing is not None:
+            before_timing()
+        return measure_group(v, s, warm, profile_to=profile_to)
+    row = measure(v, s, warm, before_timing=before_timing, profile_to=profile_to)
+    return {**row, "members": 1, "total_steps_per_s": row["steps_per_s"]}
+
+
 def run_interleaved(
     variants: list[Variant],
     s: Settings,
@@ -398,11 +511,12 @@ def run_interleaved(
                 name = v.label.replace(":", "_").replace("+", "_")
                 prof = profile_prefix.with_name(f"{profile_prefix.name}_{name}.prof")
             row = {"kind": "profiled" if prof else "single", "rep": rep}
-            row.update(measure(v, s, warm, profile_to=prof))
+            row.update(measure_variant(v, s, warm, profile_to=prof))
             rows.append(row)
             tag = " (profiled)" if prof else ""
             log(
-                f"rep {rep} {v.label:>24}: {row['steps_per_s']:7.1f} steps/s{tag} "
+                f"rep {rep} {v.label:>24}: {row['total_steps_per_s']:7.1f} steps/s in all, "
+                f"{row['steps_per_s']:7.1f} per run{tag} "
                 f"(update {row['update_ms']:.2f} ms, rest {row['other_ms']:.2f} ms; "
                 f"eval {row['eval_s']:.2f} s) load {row['load1_before']:.2f}"
             )
@@ -491,48 +605,127 @@ def omt_reference(label: str) -> str:
     return f"beta_omt:{mode}" if mode else "beta_omt"
 
 
-def paired_ratio(single: list[dict[str, Any]], label: str, ref: str) -> float | None:
-    """Median over repetitions of steps/s(label) / steps/s(ref) within the same repetition.
+def paired_ratio(
+    single: list[dict[str, Any]], label: str, ref: str, key: str = "steps_per_s"
+) -> float | None:
+    """Median over repetitions of ``key``(label) / ``key``(ref) within the same repetition.
 
     Both ran back to back in every repetition, so a load change between repetitions cancels;
     on a shared machine this is steadier than the ratio of the two medians.
     """
     by_rep: dict[Any, dict[str, float]] = {}
     for r in single:
-        by_rep.setdefault(r["rep"], {})[r["variant"]] = r["steps_per_s"]
+        by_rep.setdefault(r["rep"], {})[r["variant"]] = r[key]
     ratios = [v[label] / v[ref] for v in by_rep.values() if label in v and ref in v]
     return statistics.median(ratios) if ratios else None
 
 
-def summarize(rows: list[dict[str, Any]], sweep_n: int) -> str:
-    """Markdown tables: medians per variant with ratios to stock and beta_omt, and the sweep."""
+#: Multiply-adds of one SAC run-step at the paper's sizes on Hopper-v4 (obs 11, act 3,
+#: 256x256, batch 256): target (actor + 2 target critics), critic step (2 critics forward
+#: and backward) and actor step (actor and 2 critics forward, backward through both).
+RUN_STEP_MACS = 282e6
+
+
+def gemm_rate(dtype: str, threads: int, n: int = 256, reps: int = 200) -> float:
+    """Measured multiply-adds per second of one ``n``^3 matrix product (``torch.mm``)."""
+    import torch
+
+    torch.set_num_threads(threads)
+    dt = {"fp32": torch.float32, "bf16": torch.bfloat16}[dtype]
+    a, b = torch.randn(n, n).to(dt), torch.randn(n, n).to(dt)
+    for _ in range(20):
+        torch.mm(a, b)
+    t = time.perf_counter()
+    for _ in range(reps):
+        torch.mm(a, b)
+    return reps * n**3 / (time.perf_counter() - t)
+
+
+def _fmt(x: float | None, spec: str = ".2f") -> str:
+    return "-" if x is None else format(x, spec)
+
+
+def goals(single: list[dict[str, Any]], med: dict[str, float]) -> list[str]:
+    """The grouped-run goals (K = 5) that the measured variants allow, paired per repetition."""
+    checks = [
+        ("beta_omt:group5", "beta_omt:default", "K=5 beta_omt fp32 / single beta_omt", 1.3),
+        ("beta_omt:group5-bf16", "beta_omt:default", "K=5 beta_omt bf16 / single beta_omt", 1.8),
+        ("beta_omt:group5-bf16", "stock", "K=5 beta_omt bf16 / stock Tianshou SAC", 2.5),
+        ("beta_ad:group5", "beta_omt:group5", "K=5 beta_ad / K=5 beta_omt, fp32", 0.9),
+        ("beta_ad:group5-bf16", "beta_omt:group5-bf16", "K=5 beta_ad / K=5 beta_omt, bf16", 0.9),
+    ]
+    out = []
+    for label, ref, what, goal in checks:
+        if label in med and ref in med:
+            ratio = paired_ratio(single, label, ref, "total_steps_per_s")
+            verdict = "met" if ratio is not None and ratio >= goal else "missed"
+            out.append(f"| {what} (total steps/s) | {_fmt(ratio)} | >= {goal} | {verdict} |")
+    if out:
+        out = ["", "| goal | measured | target | |", "|---|---:|---:|---|", *out]
+    return out
+
+
+def gemm_bound(single: list[dict[str, Any]], med: dict[str, float], rates: dict) -> list[str]:
+    """Total run-steps/s of each variant as a fraction of the matrix-product bound
+    (``RUN_STEP_MACS`` per run-step at the measured 256^3 rate of its precision)."""
+    if not rates:
+        return []
+    out = [
+        "",
+        f"GEMM bound: {RUN_STEP_MACS / 1e6:.0f} M multiply-adds per run-step; measured 256^3 "
+        + ", ".join(f"{k} {v / 1e9:.1f} G multiply-adds/s" for k, v in rates.items())
+        + ". L2 use of one [K, 256, 256] activation: K x 256 KiB in fp32, K x 128 KiB in bf16.",
+        "",
+        "| variant | total steps/s | bound steps/s | fraction of bound |",
+        "|---|---:|---:|---:|",
+    ]
+    for lab in med:
+        mine = [r for r in single if r["variant"] == lab]
+        precision = mine[0].get("precision", "fp32")
+        if lab == "stock" or precision not in rates:
+            continue
+        total = statistics.median(r["total_steps_per_s"] for r in mine)
+        bound = rates[precision] / RUN_STEP_MACS
+        out.append(f"| {lab} | {total:.1f} | {bound:.0f} | {total / bound:.2f} |")
+    return out
+
+
+def summarize(rows: list[dict[str, Any]], sweep_n: int, rates: dict | None = None) -> str:
+    """Markdown tables: medians per variant (per run and in all) with ratios to stock and
+    single beta_omt, the grouped-run goals, the GEMM bound, and the sweep."""
     single = [r for r in rows if r["kind"] == "single"]
     labels = list(dict.fromkeys(r["variant"] for r in single))
     med = {
-        lab: statistics.median(r["steps_per_s"] for r in single if r["variant"] == lab)
+        lab: statistics.median(r["total_steps_per_s"] for r in single if r["variant"] == lab)
         for lab in labels
     }
     stock = med.get("stock")
+    one = med.get("beta_omt:default")
     out = [
-        "| variant | steps/s (median) | min-max | x stock | x beta_omt (paired) | update ms "
-        "| rest ms | eval s (median) | load1 (median) | n |",
-        "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
+        "| variant | K | steps/s per run | steps/s in all (median) | min-max | x stock "
+        "| x single beta_omt | x beta_omt, same mode (paired) | update ms | rest ms "
+        "| eval s | load1 | n |",
+        "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
     ]
     for lab in labels:
         mine = [r for r in single if r["variant"] == lab]
-        sps = [r["steps_per_s"] for r in mine]
-        ratio = f"{med[lab] / stock:.2f}" if stock else "-"
+        tot = [r["total_steps_per_s"] for r in mine]
         ref = omt_reference(lab)
         vs_omt = paired_ratio(single, lab, ref) if lab != ref and ref in med else None
         evals = [r["eval_s"] for r in mine if not math.isnan(r["eval_s"])]
         out.append(
-            f"| {lab} | {med[lab]:.1f} | {min(sps):.1f}-{max(sps):.1f} | {ratio} "
-            f"| {'-' if vs_omt is None else f'{vs_omt:.2f}'} "
+            f"| {lab} | {mine[0].get('members', 1)} "
+            f"| {statistics.median(r['steps_per_s'] for r in mine):.1f} | {med[lab]:.1f} "
+            f"| {min(tot):.1f}-{max(tot):.1f} "
+            f"| {_fmt(med[lab] / stock if stock else None)} "
+            f"| {_fmt(med[lab] / one if one else None)} | {_fmt(vs_omt)} "
             f"| {statistics.median(r['update_ms'] for r in mine):.2f} "
             f"| {statistics.median(r['other_ms'] for r in mine):.2f} "
             f"| {statistics.median(evals) if evals else float('nan'):.2f} "
             f"| {statistics.median(r['load1_before'] for r in mine):.2f} | {len(mine)} |"
         )
+    out += goals(single, med)
+    out += gemm_bound(single, med, rates or {})
     alone = [r for r in rows if r["kind"] == "sweep1"]
     together = [r for r in rows if r["kind"] == f"sweep{sweep_n}"]
     if alone and together and sweep_n > 1:
@@ -637,7 +830,7 @@ def worker_main(ns: argparse.Namespace) -> int:
         print(READY_TAG, flush=True)
         sys.stdin.readline()
 
-    row = measure(v, s, warm, before_timing=wait_for_go)
+    row = measure_variant(v, s, warm, before_timing=wait_for_go)
     print(RESULT_TAG + json.dumps(row), flush=True)
     return 0
 
@@ -673,7 +866,9 @@ def main(argv: list[str] | None = None) -> int:
         rows += run_sweep(
             spec, s, ns.sweep, ns.sweep_reps or ns.reps, log=lambda m: print(m, flush=True)
         )
-    summary = summarize(rows, ns.sweep)
+    precisions = {v.precision for v in variants if not v.stock}
+    rates = {p: gemm_rate(p, s.threads) for p in ("fp32", "bf16") if p in precisions}
+    summary = summarize(rows, ns.sweep, rates)
     print(summary, flush=True)
     write_results(prefix, rows, summary, header)
     print(f"wrote {prefix.with_suffix('.csv')} and {prefix.with_suffix('.md')}", flush=True)

@@ -241,7 +241,8 @@ def test_quick_benchmark(tmp_path: Path) -> None:
     t = time.time()
     proc = subprocess.run(
         [sys.executable, str(ROOT / "benchmarks" / "throughput.py"), "--quick"]
-        + ["--variants", "stock", "beta_omt", "beta_omt:fused", "--out", str(prefix)],
+        + ["--variants", "stock", "beta_omt", "beta_omt:fused", "beta_omt:group2-bf16"]
+        + ["--out", str(prefix)],
         cwd=ROOT,
         capture_output=True,
         text=True,
@@ -253,5 +254,6 @@ def test_quick_benchmark(tmp_path: Path) -> None:
     md = prefix.with_suffix(".md").read_text()
     for needle in ("stock", "beta_omt:default", "beta_omt:fused", "sweep1", "sweep2"):
         assert needle in csv_text
-    assert "| beta_omt:default |" in md and "2 concurrent runs" in md
+    assert "| beta_omt:default | 1 |" in md and "2 concurrent runs" in md
+    assert "| beta_omt:group2-bf16 | 2 |" in md and "fraction of bound" in md
     print(f"quick benchmark: {time.time() - t:.1f} s")
