@@ -35,6 +35,7 @@ it (a shell-like string, e.g. a stub trainer for tests).
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import shlex
@@ -71,12 +72,14 @@ class RunSpec:
     dist: str
     seed: int
     ablation: tuple[str, ...] = ()
+    precision: str = "fp32"
 
     @property
     def variant(self) -> str:
-        """Directory name of the variant: dist and sorted ablations joined by ``-``
-        (the naming of ``mujoco_sac.py``)."""
-        return "-".join((self.dist, *sorted(self.ablation)))
+        """Directory name of the variant: dist and sorted ablations joined by ``-``, then
+        ``-bf16`` for ``--precision bf16`` (the naming of ``mujoco_sac.py``)."""
+        suffix = () if self.precision == "fp32" else (self.precision,)
+        return "-".join((self.dist, *sorted(self.ablation), *suffix))
 
     @property
     def name(self) -> str:
@@ -217,14 +220,21 @@ def train_command(cli_value: str | None = None) -> list[str]:
     return [sys.executable, str(REPO_ROOT / "mujoco_sac.py")]
 
 
+def _value_in(extra: Sequence[str], flag: str) -> str | None:
+    """The value of ``flag`` in pass-through arguments (the last one), if any."""
+    value = None
+    for i, arg in enumerate(extra):
+        if arg == flag and i + 1 < len(extra):
+            value = extra[i + 1]
+        elif arg.startswith(flag + "="):
+            value = arg.split("=", 1)[1]
+    return value
+
+
 def _threads_in(extra: Sequence[str]) -> int | None:
     """The ``--threads K`` value in pass-through arguments, if any."""
-    for i, arg in enumerate(extra):
-        if arg == "--threads" and i + 1 < len(extra):
-            return int(extra[i + 1])
-        if arg.startswith("--threads="):
-            return int(arg.split("=", 1)[1])
-    return None
+    value = _value_in(extra, "--threads")
+    return None if value is None else int(value)
 
 
 def _chunks(items: Sequence[RunSpec], size: int) -> list[list[RunSpec]]:
@@ -260,7 +270,7 @@ def _processes(
                 procs.append(("resume", [spec], [spec.seed]))
                 resumed.add(spec)
                 continue
-            members = [RunSpec(spec.task, spec.dist, s, spec.ablation) for s in group]
+            members = [dataclasses.replace(spec, seed=s) for s in group]
             todo = [m for m in members if run_state(m.run_dir(root)) != "done"]
             first = members[0].run_dir(root)
             seeds = list(group) if (first / GROUP_CHECKPOINT).exists() else [m.seed for m in todo]
@@ -299,7 +309,7 @@ def plan(
         spec = members[0]
         cmd = [*base_cmd, *spec.train_args(), "--logdir", str(root)]
         log = spec.log_path(root)
-        if len(seeds) > 1:
+        if len(seeds) > 1 or spec.precision != "fp32":  # bf16 runs only as groups
             at = cmd.index("--seed")
             cmd[at : at + 2] = ["--seeds", *map(str, seeds)]
             log = log.with_name(f"{spec.task}_{spec.variant}_seeds{'-'.join(map(str, seeds))}.log")
@@ -643,6 +653,9 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     root = Path(args.logdir).resolve()
     specs = expand_grid(args.tasks, args.dists, args.seeds, args.ablation, args.ablations)
+    precision = _value_in(extra, "--precision") or "fp32"
+    if precision != "fp32":
+        specs = [dataclasses.replace(s, precision=precision) for s in specs]
     runs, jobs = plan(specs, root, train_command(args.train_cmd), threads, extra, args.group_size)
     n_skip = sum(r.action == "skip" for r in runs)
     n_resume = sum(r.action == "resume" for r in runs)

@@ -67,8 +67,10 @@ class Config:
 
     @property
     def variant(self) -> str:
-        """Directory name of the variant: dist plus sorted ablation suffixes."""
-        return "-".join([self.dist, *sorted(self.ablation)])
+        """Directory name of the variant: dist plus sorted ablation suffixes, plus ``-bf16``
+        with ``--precision bf16`` (so bf16 runs sit beside their fp32 runs)."""
+        suffix = [] if self.precision == "fp32" else [self.precision]
+        return "-".join([self.dist, *sorted(self.ablation), *suffix])
 
     @property
     def run_dir(self) -> str:

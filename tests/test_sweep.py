@@ -420,6 +420,21 @@ def test_grouped_bad_input_fails_every_member(tmp_path: Path, stub_env: dict[str
     assert "Hopper-v4_normal_seeds0-1.log" in proc.stderr
 
 
+def test_bf16_runs_have_their_own_variant(tmp_path: Path, stub_env: dict[str, str]) -> None:
+    """``-- --precision bf16``: runs live in ``{dist}-bf16`` (as mujoco_sac.py names them) and
+    go as groups even one seed at a time (the trainer takes bf16 with --seeds only)."""
+    exp = tmp_path / "exp"
+    done = exp / "Hopper-v4" / "beta_omt-bf16" / "seed_0"
+    done.mkdir(parents=True)
+    (done / "result.json").write_text(json.dumps({"status": "finished"}))
+    grid = ["--tasks", "Hopper-v4", "--dists", "beta_omt", "--seeds", "0", "1", "--dry-run"]
+    grid += ["--logdir", str(exp), "--group-size", "1"]
+    proc = run_all([*grid, "--", "--precision", "bf16"], stub_env, tmp_path)
+    assert "# skip Hopper-v4/beta_omt-bf16/seed_0: finished" in proc.stdout
+    (cmd,) = commands(proc.stdout)
+    assert cmd[cmd.index("--seeds") + 1 :][:2] == ["1", "--logdir"]
+
+
 def test_only_diverged_is_not_a_failure(tmp_path: Path, stub_env: dict[str, str]) -> None:
     stub_env["STUB_BEHAVIOUR"] = json.dumps({"Ant-v4/beta_omt-no_clip/0": "diverge"})
     proc = run_all(
