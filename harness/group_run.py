@@ -26,7 +26,8 @@ update; everything else stays per member and is the single run's:
 * **outputs**: every member writes the ordinary run directory ``cfg_k.run_dir``:
   ``config.json`` (plus ``"group": [seeds]``), ``progress.csv`` (``PROGRESS_COLUMNS``),
   ``result.json`` (``Run.result``'s keys plus ``"group"``), ``policy_best.pt`` and
-  ``policy_final.pt`` in the single-run format. No TensorBoard events are written.
+  ``policy_final.pt`` in the single-run format, and TensorBoard events (``train/``, ``update/``
+  and ``test/`` scalars through Tianshou's ``TensorboardLogger``, as the single run).
 
 Noise (``noise``): ``"per_member"`` (default) gives member k its own ``torch.Generator``,
 started in the state torch's global generator has right after member k is built, i.e. the
@@ -80,7 +81,10 @@ import torch
 import torch.nn.functional as F
 from tianshou.algorithm import SAC
 from tianshou.data import Batch, ReplayBuffer
+from tianshou.data.stats import InfoStats, TimingStats
+from tianshou.utils import TensorboardLogger
 from torch import nn
+from torch.utils.tensorboard import SummaryWriter
 
 from harness import checkpoint as ckpt
 from harness.config import SEED_MAX, Config, UsageError
@@ -189,6 +193,7 @@ class Member:
     refill_steps: int = 0
     last_test: dict[str, float] = field(default_factory=dict)
     last_stats: dict[str, float | None] | None = None
+    logger: TensorboardLogger | None = None
     best: dict[str, Any] = field(
         default_factory=lambda: {"score": 0.0, "reward": 0.0, "reward_std": 0.0, "epoch": 0}
     )
@@ -293,18 +298,32 @@ class GroupRun:
     def train(self, resume_state: dict[str, Any] | None) -> int:
         """Train (or resume) every unfinished member; the group's exit code."""
         self.t0 = time.time()
-        if resume_state is None:
-            self._fresh_start()
-        else:
-            self._resume(resume_state)
-        while self.env_step < self.cfg.total_steps and self.running():
-            self._epoch()
-        for m in self.running():
-            self._finish(m)
+        purge = None if resume_state is None else resume_state["counters"]["env_step"] + 1
+        self._open_loggers(purge)
+        try:
+            if resume_state is None:
+                self._fresh_start()
+            else:
+                self._resume(resume_state)
+            while self.env_step < self.cfg.total_steps and self.running():
+                self._epoch()
+            for m in self.running():
+                self._finish(m)
+        finally:
+            for m in self.members:
+                if m.logger is not None:
+                    m.logger.finalize()
         diverged = [m for m in self.members if m.status == "diverged"]
         if not diverged and not self.cfg.keep_buffer:
             self._remove_resume_state()
         return EXIT_DIVERGED if diverged else EXIT_OK
+
+    def _open_loggers(self, purge_step: int | None) -> None:
+        """Each running member's TensorBoard events in its directory, as ``Run.make_trainer``
+        writes them (events past ``purge_step`` of an interrupted launch are dropped)."""
+        for m in self.running():
+            writer = SummaryWriter(m.dir, purge_step=purge_step)
+            m.logger = TensorboardLogger(writer, training_interval=1000, update_interval=1000)
 
     def _fresh_start(self) -> None:
         cfg = self.cfg
@@ -338,7 +357,34 @@ class GroupRun:
             test = self._evaluate(m)
             if test is not None:
                 self._record(m, test)
+                self._log_info(m)
         self.save_checkpoint()
+
+    def _log_info(self, m: Member) -> None:
+        """The ``info/`` scalars Tianshou's trainer writes at the end of an epoch, for ``m``."""
+        if m.logger is None:
+            return
+        train, test = m.train_collector, m.test_collector
+        timing = TimingStats(
+            total_time=self.wall(),
+            train_time=m.train_time,
+            train_time_collect=train.collect_time,
+            train_time_update=max(0.0, m.train_time - train.collect_time),
+            test_time=m.test_time,
+            update_speed=train.collect_step / max(m.train_time, 1e-9),
+        )
+        info = InfoStats(
+            update_step=self.update_step,
+            best_score=m.best["score"],
+            best_reward=m.best["reward"],
+            best_reward_std=m.best["reward_std"],
+            train_step=train.collect_step,
+            train_episode=train.collect_episode,
+            test_step=test.collect_step,
+            test_episode=test.collect_episode,
+            timing=timing,
+        )
+        m.logger.log_info_data(dataclasses.asdict(info), self.epoch)
 
     def _step(self) -> None:
         """One env step of every running member, then ``updates_per_step`` group updates."""
@@ -379,8 +425,10 @@ class GroupRun:
         """Step member ``m``'s env with ``act`` through its collector; check the transition."""
         start = m.buffer._insertion_idx
         m.feed.action = act
-        m.train_collector.collect(n_step=1)
+        stats = m.train_collector.collect(n_step=1)
         m.added += 1
+        if m.logger is not None:
+            m.logger.log_training_data(dataclasses.asdict(stats), self.env_step + 1)
         if self._new_data_has_null(m, start):
             self._diverge(m, f"Encountered NaNs in buffer after {self.env_step} steps")
 
@@ -407,6 +455,8 @@ class GroupRun:
         for m in self.running():
             if bool(stats.finite[m.index]):
                 m.last_stats = _stats_of(stats, m.index)
+                if m.logger is not None:
+                    m.logger.log_update_data(m.last_stats, self.env_step)
                 continue
             values = _stats_of(stats, m.index)
             losses = ", ".join(f"{k} {v}" for k, v in values.items() if k != "alpha")
@@ -446,6 +496,8 @@ class GroupRun:
         row = evaluation_row(counters, self.wall(), test, losses, m.algo.alpha.value)
         m.last_test = last_test_of(row)
         m.progress.append(row)
+        if m.logger is not None:
+            m.logger.log_test_data(dataclasses.asdict(test), self.env_step)
         trained = self.env_step - self.cfg.start_steps
         print_evaluation(row, trained, m.train_time, prefix=f"seed {m.cfg.seed} ")
 

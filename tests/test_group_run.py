@@ -62,6 +62,23 @@ def one_thread() -> None:
     torch.set_num_threads(1)
 
 
+def tensorboard_scalars(run: Path) -> dict[str, list[tuple[int, float]]]:
+    """Every scalar of the TensorBoard events in ``run``: tag -> [(step, value)]."""
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    events = EventAccumulator(str(run), size_guidance={"scalars": 0})
+    events.Reload()
+    return {
+        tag: [(e.step, e.value) for e in events.Scalars(tag)] for tag in events.Tags()["scalars"]
+    }
+
+
+def untimed(scalars: dict[str, list[tuple[int, float]]]) -> dict[str, list[tuple[int, float]]]:
+    """``scalars`` without the wall-clock ones (timings, speeds)."""
+    timed = ("time", "speed", "timing/")
+    return {k: v for k, v in scalars.items() if not any(t in k for t in timed)}
+
+
 def config(root: Path, **kw: Any) -> Config:
     return Config(**{**TINY, "logdir": str(root), **kw})
 
@@ -87,11 +104,12 @@ def test_group_writes_ordinary_run_dirs(pair: Config) -> None:
     single-run format that load strictly into the member's policy; resume state deleted."""
     for seed in (0, 1):
         d = run_dir(pair, seed)
-        names = {p.name for p in d.iterdir()}
+        names = {p.name for p in d.iterdir() if not p.name.startswith("events.out.tfevents")}
         assert names == {"config.json", "progress.csv", "result.json"} | {
             "policy_best.pt",
             "policy_final.pt",
         }
+        scalars = tensorboard_scalars(d)  # train/ and update/ start at env step 1000
         config_json = json.loads((d / "config.json").read_text())
         assert config_json["group"] == [0, 1] and config_json["seed"] == seed
         header = (d / "progress.csv").read_text().splitlines()[0]
@@ -106,6 +124,11 @@ def test_group_writes_ordinary_run_dirs(pair: Config) -> None:
         assert result["status"] == "finished" and result["seed"] == seed
         assert result["last_step"] == 600 and result["final_env_step"] == 600
         assert result["final_return_mean"] == float(rows[-1]["test_return_mean"])
+        test = scalars["test/returns_stat/mean"]
+        assert [step for step, _ in test] == STEPS
+        np.testing.assert_allclose(
+            [v for _, v in test], [float(r["test_return_mean"]) for r in rows], rtol=1e-6
+        )
         saved = torch.load(d / "policy_final.pt", weights_only=False)
         assert saved["config"] == dataclasses.replace(pair, seed=seed).to_dict()
         seed_everything(seed)
@@ -217,6 +240,7 @@ def test_members_are_bitwise_their_single_runs(
         d_single, d_group = Path(single.cfg.run_dir), Path(m.dir)
         rows = without_time(read_progress(d_single / "progress.csv"))
         assert rows == without_time(read_progress(d_group / "progress.csv"))
+        assert untimed(tensorboard_scalars(d_single)) == untimed(tensorboard_scalars(d_group))
         for name in ("policy_final.pt", "policy_best.pt"):
             a = torch.load(d_single / name, weights_only=False)["policy"]
             b = torch.load(d_group / name, weights_only=False)["policy"]
