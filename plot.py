@@ -910,11 +910,20 @@ def make_figures(
         def ablation(axes: Any, task: str = task, base: str = base, vs: Any = variants) -> None:
             ax = axes[0, 0]
             notes.extend(draw_panel(ax, task, grouped[task], vs, ddof, radius))
-            ax.set_title(f"Ablation of {paper.label(base)} on {task}")
+            ax.set_title(group_title(task, base, vs, figure_ref=False))
 
         stem = f"fig2_ablation_{task}" + ("" if base == paper.ABLATION_DIST else f"_{base}")
         figure(stem, (5.0, 3.6), ablation)
     return written, notes
+
+
+def group_title(task: str, base: str, variants: Sequence[str], figure_ref: bool = True) -> str:
+    """ "Ablation of X on T (Fig. 2)" when every variant is the paper's ablation of ``base``,
+    else "Variants of X on T" (e.g. ``beta_omt-bf16``, ``--precision bf16``)."""
+    known = {base, *(f"{base}-{a}" for a in paper.ABLATIONS)}
+    if set(variants) <= known:
+        return f"Ablation of {paper.label(base)} on {task}" + (" (Fig. 2)" if figure_ref else "")
+    return f"Variants of {paper.label(base)} on {task}"
 
 
 def ablation_groups(
@@ -986,7 +995,7 @@ def run(args: argparse.Namespace) -> list[Path]:
     abl_md, abl_tex = [], []
     for task, base, variants in ablation_groups(grouped):
         t = final_table({task: grouped[task]}, variants, args.ddof)
-        title = f"Ablation of {paper.label(base)} on {task} (Fig. 2)"
+        title = group_title(task, base, variants)
         abl_md.append(table2_markdown(t, variants, args.ddof, args.decimals, False, title))
         status = {v: _status_counts(c.statuses) for v, c in t.get(task, {}).items()}
         abl_md.append(

@@ -452,3 +452,13 @@ def test_missing_or_empty_root_does_not_crash(tmp_path: Path) -> None:
     md = (tmp_path / "empty" / "figures" / "table2.md").read_text()
     assert "5068 ± 940" in md and "—" in md  # paper numbers still shown
     assert plot.main(["--root", str(tmp_path / "nope2"), "--bootstrap-reps", "10"]) == 0
+
+
+def test_group_title_names_the_paper_ablation_or_other_variants() -> None:
+    ablation = ["beta_omt", "beta_omt-no_clip", "beta_omt-softplus"]
+    assert plot.group_title("Ant-v4", "beta_omt", ablation) == (
+        "Ablation of SAC-Beta-OMT on Ant-v4 (Fig. 2)"
+    )
+    assert plot.group_title("Hopper-v4", "beta_omt", ["beta_omt", "beta_omt-bf16"]) == (
+        "Variants of SAC-Beta-OMT on Hopper-v4"
+    )
