@@ -28,11 +28,12 @@ Variants (``--variants``):
   ``SAC.update``); ``rescan``: Tianshou's ``SAC.update`` *and* Tianshou's whole-buffer NaN
   rescan after every step (Tianshou's trainer as it ships).
 
-* ``DIST:groupK`` / ``DIST:groupK-bf16`` -- ``mujoco_sac.py --seeds 0 .. K-1`` (``GroupRun``,
-  per-member noise, fp32 or ``--precision bf16``): each timed step is one environment step of
-  every member and one grouped update; "steps/s per run" is per member, "in all" is K times
-  that. The summary adds the K = 5 goals these variants allow and each variant's fraction of
-  the matrix-product bound (282 M multiply-adds per run-step at the measured 256^3 rate).
+* ``DIST:groupK[-bf16][-shared]`` -- ``mujoco_sac.py --seeds 0 .. K-1`` (``GroupRun``, fp32
+  or ``--precision bf16``, per-member noise or ``--group-noise shared``): each timed step is
+  one environment step of every member and one grouped update; "steps/s per run" is per
+  member, "in all" is K times that. The summary adds the K = 5 goals these variants allow and
+  each variant's fraction of the matrix-product bound (282 M multiply-adds per run-step at the
+  measured 256^3 rate).
 
 Measurements are interleaved: every repetition runs every variant once, in an order rotated by
 one per repetition, so a change in machine load hits all variants alike; each row records
@@ -102,6 +103,7 @@ class Variant:
     ad_backend: str = "tfp"
     group: int = 0
     precision: str = "fp32"
+    noise: str = "per_member"
 
     @property
     def members(self) -> int:
@@ -109,8 +111,9 @@ class Variant:
         return max(1, self.group)
 
 
-GROUP_MODE = re.compile(r"group(\d+)(?:-(fp32|bf16))?$")
-"""``:groupK`` / ``:groupK-bf16``: ``mujoco_sac.py --seeds`` with K members (``GroupRun``)."""
+GROUP_MODE = re.compile(r"group(\d+)(?:-(fp32|bf16))?(-shared)?$")
+"""``:groupK[-bf16][-shared]``: ``mujoco_sac.py --seeds`` with K members (``GroupRun``), in
+bf16, with ``--group-noise shared``."""
 
 
 def parse_variant(spec: str) -> Variant:
@@ -145,6 +148,7 @@ def parse_variant(spec: str) -> Variant:
         ad_backend=backend or "tfp",
         group=int(grouped.group(1)) if grouped else 0,
         precision=(grouped.group(2) or "fp32") if grouped else "fp32",
+        noise="shared" if grouped and grouped.group(3) else "per_member",
     )
 
 
@@ -417,7 +421,7 @@ def measure_group(
     cfg.test_episodes, cfg.checkpoint = 1, False
     with tempfile.TemporaryDirectory(prefix="throughput-group-") as tmp:
         cfg.logdir = tmp
-        run = GroupRun(cfg, list(range(v.group)), "per_member")
+        run = GroupRun(cfg, list(range(v.group)), v.noise)  # type: ignore[arg-type]
         for m in run.members:
             m.buffer.update(warm)
             fill_buffer(m.buffer, s.buffer_fill)
@@ -653,6 +657,7 @@ def goals(single: list[dict[str, Any]], med: dict[str, float]) -> list[str]:
         ("beta_omt:group5-bf16", "stock", "K=5 beta_omt bf16 / stock Tianshou SAC", 2.5),
         ("beta_ad:group5", "beta_omt:group5", "K=5 beta_ad / K=5 beta_omt, fp32", 0.9),
         ("beta_ad:group5-bf16", "beta_omt:group5-bf16", "K=5 beta_ad / K=5 beta_omt, bf16", 0.9),
+        ("beta_ad:group5-shared", "beta_omt:group5-shared", "the same, fp32, shared noise", 0.9),
     ]
     out = []
     for label, ref, what, goal in checks:
