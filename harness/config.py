@@ -304,24 +304,39 @@ def _check_task(task: str) -> tuple[int, int]:
     return int(obs_dim), int(math.prod(space.shape))
 
 
+def available_memory() -> int | None:
+    """Bytes of memory a new process can use: Linux's ``MemAvailable`` (free plus reclaimable,
+    what the other processes leave), else the physical memory; ``None`` if unknown."""
+    try:
+        with open("/proc/meminfo") as fh:
+            for line in fh:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        pass
+    try:
+        return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+    except (ValueError, OSError, AttributeError):
+        return None
+
+
 def _check_memory(cfg: Config, obs_dim: int, act_dim: int, members: int = 1) -> None:
-    """Refuse replay buffers or networks (``members`` of each) larger than this machine's
-    memory.
+    """Refuse replay buffers or networks (``members`` of each) larger than the memory available
+    (:func:`available_memory`): Linux would kill the process once the buffers fill.
 
     Tianshou allocates the buffer whole (obs, obs_next, act as float64 plus reward, flags and
     index arrays: ~8 bytes a value). The networks: actor and two critics with Adam's two
     moments and two target critics, float32.
     """
-    try:
-        memory = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
-    except (ValueError, OSError, AttributeError):
+    memory = available_memory()
+    if memory is None:
         return
     buffer = members * cfg.buffer_size * 8 * (2 * obs_dim + act_dim + 6)
     runs = f" x {members} runs" if members > 1 else ""
     _require(
         buffer <= memory,
         f"--buffer-size {cfg.buffer_size}{runs} needs about {buffer / 2**30:.3g} GiB, more than "
-        f"this machine's {memory / 2**30:.3g} GiB",
+        f"the {memory / 2**30:.3g} GiB of memory available",
     )
     widths = [obs_dim + act_dim, *cfg.hidden_sizes, max(1, 2 * act_dim)]
     weights = sum((a + 1) * b for a, b in zip(widths, widths[1:], strict=False))
@@ -329,8 +344,8 @@ def _check_memory(cfg: Config, obs_dim: int, act_dim: int, members: int = 1) -> 
     _require(
         networks <= memory,
         f"--hidden-sizes {' '.join(map(str, cfg.hidden_sizes))} needs about "
-        f"{networks / 2**30:.3g} GiB of weights, more than this machine's "
-        f"{memory / 2**30:.3g} GiB",
+        f"{networks / 2**30:.3g} GiB of weights, more than the {memory / 2**30:.3g} GiB of "
+        "memory available",
     )
 
 

@@ -104,14 +104,14 @@ BAD_INPUT = [
     (["--reference-update", "--fused-adam"], "--fused-adam applies to the default update"),
     (["--alpha", "inf"], "--alpha must be finite"),
     (["--auto-alpha", "--target-entropy", "nan"], "--target-entropy must be finite"),
-    (["--buffer-size", "1e18"], "more than this machine's"),
+    (["--buffer-size", "1e18"], "GiB of memory available"),
     (["--updates-per-step", "0.2"], "--updates-per-step must be a whole number >= 1"),
     (["--threads", "100000"], "--threads must be in [0, "),
     (["--batch-size", "6000"], "must not exceed --buffer-size"),
     (["--seeds", "0", "1", "0"], "--seeds repeat: [0, 1, 0]"),
     (["--seed", "1", "--seeds", "0", "1"], "--seed and --seeds exclude each other"),
     (["--seeds", "0", "-4"], "--seeds must be in [0, "),
-    (["--hidden-sizes", "1000000", "1000000"], "GiB of weights, more than this machine's"),
+    (["--hidden-sizes", "1000000", "1000000"], "GiB of weights, more than the"),
 ]
 
 
@@ -186,3 +186,16 @@ def test_gymnasium_fallback_runs(tmp_path: Path) -> None:
     assert json.loads((d / "config.json").read_text())["env_backend"] == "gymnasium"
     assert [int(r["env_step"]) for r in read_progress(d / "progress.csv")] == [200, 400, 600]
     assert "test return" in proc.stdout
+
+
+def test_memory_check_counts_every_member_of_a_group() -> None:
+    """A buffer size that fits once in the available memory but not five times is refused
+    for ``--seeds`` with five seeds only (Hopper: 31 values of 8 bytes a transition)."""
+    from harness.config import UsageError, available_memory, parse_command
+
+    memory = available_memory()
+    assert memory is not None and memory > 0
+    size = str(memory // (3 * 8 * 31))
+    parse_command(["--seed", "0", "--buffer-size", size])
+    with pytest.raises(UsageError, match=r"x 5 runs needs about .* GiB of memory available"):
+        parse_command(["--seeds", "0", "1", "2", "3", "4", "--buffer-size", size])
