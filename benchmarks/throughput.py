@@ -312,6 +312,38 @@ def _start(trainer: Any, env_step: int) -> None:
     trainer._env_episode = 0
 
 
+def timed(phase: Any, profile_to: Path | None = None) -> dict[str, Any]:
+    """Run the timed phase ``phase()`` (under cProfile with ``profile_to``, stats written
+    there): its wall and CPU seconds and the load average before and after."""
+    profiler = cProfile.Profile() if profile_to is not None else None
+    load_before = os.getloadavg()
+    cpu0, t0 = time.process_time(), time.perf_counter()
+    if profiler is not None:
+        profiler.enable()
+    phase()
+    if profiler is not None:
+        profiler.disable()
+    train_s, cpu_s = time.perf_counter() - t0, time.process_time() - cpu0
+    load_after = os.getloadavg()
+    if profiler is not None and profile_to is not None:
+        profile_to.parent.mkdir(parents=True, exist_ok=True)
+        profiler.dump_stats(str(profile_to))
+    return {"train_s": train_s, "cpu_s": cpu_s, "before": load_before, "after": load_after}
+
+
+def timing_columns(timing: dict[str, Any]) -> dict[str, float]:
+    """The result columns of :func:`timed`."""
+    before, after = timing["before"], timing["after"]
+    return {
+        "train_s": round(timing["train_s"], 4),
+        "cpu_share": round(timing["cpu_s"] / timing["train_s"], 3),
+        "load1_before": round(before[0], 2),
+        "load1_after": round(after[0], 2),
+        "load5_after": round(after[1], 2),
+        "load15_after": round(after[2], 2),
+    }
+
+
 def measure(
     v: Variant,
     s: Settings,
@@ -364,21 +396,8 @@ def measure(
     trainer._policy_update_time = 0.0
     if before_timing is not None:
         before_timing()
-    profiler = cProfile.Profile() if profile_to is not None else None
-    load_before = os.getloadavg()
-    cpu0 = time.process_time()
-    t0 = time.perf_counter()
-    if profiler is not None:
-        profiler.enable()
-    trainer.execute_epoch()
-    if profiler is not None:
-        profiler.disable()
-    train_s = time.perf_counter() - t0
-    cpu_s = time.process_time() - cpu0
-    if profiler is not None and profile_to is not None:
-        profile_to.parent.mkdir(parents=True, exist_ok=True)
-        profiler.dump_stats(str(profile_to))
-    load_after = os.getloadavg()
+    timing = timed(trainer.execute_epoch, profile_to)
+    train_s = timing["train_s"]
     eval_s, eval_steps = float("nan"), 0
     if s.eval_episodes > 0:
         test_collector.reset(reset_stats=False)
@@ -390,7 +409,6 @@ def measure(
     return {
         "variant": v.label,
         "steps": s.steps,
-        "train_s": round(train_s, 4),
         "steps_per_s": round(s.steps / train_s, 3),
         "update_ms": round(1e3 * trainer._policy_update_time / s.steps, 3),
         "other_ms": round(1e3 * (train_s - trainer._policy_update_time) / s.steps, 3),
@@ -399,11 +417,7 @@ def measure(
         "eval_s": round(eval_s, 4),
         "eval_env_steps": eval_steps,
         "threads": s.threads,
-        "cpu_share": round(cpu_s / train_s, 3),
-        "load1_before": round(load_before[0], 2),
-        "load1_after": round(load_after[0], 2),
-        "load5_after": round(load_after[1], 2),
-        "load15_after": round(load_after[2], 2),
+        **timing_columns(timing),
     }
 
 
@@ -442,20 +456,13 @@ def measure_group(
         for _ in range(s.burn_in):
             run._step()
         update_s[0] = 0.0
-        profiler = cProfile.Profile() if profile_to is not None else None
-        load_before = os.getloadavg()
-        cpu0, t0 = time.process_time(), time.perf_counter()
-        if profiler is not None:
-            profiler.enable()
-        for _ in range(s.steps):
-            run._step()
-        if profiler is not None:
-            profiler.disable()
-        train_s, cpu_s = time.perf_counter() - t0, time.process_time() - cpu0
-        load_after = os.getloadavg()
-        if profiler is not None and profile_to is not None:
-            profile_to.parent.mkdir(parents=True, exist_ok=True)
-            profiler.dump_stats(str(profile_to))
+
+        def steps() -> None:
+            for _ in range(s.steps):
+                run._step()
+
+        timing = timed(steps, profile_to)
+        train_s = timing["train_s"]
         if len(run.running()) != v.group:
             raise RuntimeError(f"{v.label}: a member diverged during the measurement")
     return {
@@ -463,7 +470,6 @@ def measure_group(
         "members": v.group,
         "precision": v.precision,
         "steps": s.steps,
-        "train_s": round(train_s, 4),
         "steps_per_s": round(s.steps / train_s, 3),
         "total_steps_per_s": round(v.group * s.steps / train_s, 3),
         "update_ms": round(1e3 * update_s[0] / s.steps, 3),
@@ -473,11 +479,7 @@ def measure_group(
         "eval_s": float("nan"),
         "eval_env_steps": 0,
         "threads": s.threads,
-        "cpu_share": round(cpu_s / train_s, 3),
-        "load1_before": round(load_before[0], 2),
-        "load1_after": round(load_after[0], 2),
-        "load5_after": round(load_after[1], 2),
-        "load15_after": round(load_after[2], 2),
+        **timing_columns(timing),
     }
 
 
