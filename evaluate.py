@@ -5,7 +5,7 @@
     python evaluate.py RUN --weights best --episodes 1 --filmstrip docs/hopper_filmstrip.png
 
 The policy is rebuilt from the run's ``config.json`` by the training code itself
-(``harness.run.build_algorithm``: same registry, heads and action mapping) and the weights of
+(``harness.policy.build_algorithm``: same registry, heads and action mapping) and the weights of
 ``policy_final.pt`` or ``policy_best.pt`` are loaded into it. ``python evaluate.py --help``
 says which episodes are scored and which are rendered. Exit codes: 0 done, 2 bad input (one
 line on stderr).
@@ -24,7 +24,8 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
-from harness.cli import EXIT_USAGE, OneLineParser
+from harness.cli import OneLineParser
+from harness.exits import EXIT_INTERRUPTED, EXIT_OK, EXIT_USAGE
 from harness.render import (
     gl_environ,
     pick_gl_backend,
@@ -35,7 +36,6 @@ from harness.render import (
 )
 
 PROG = "evaluate.py"
-EXIT_OK = 0
 VIDEO_EXTENSIONS = (".mp4", ".gif")
 IDENTITY = {
     "task": str,
@@ -266,7 +266,7 @@ def resolve_device(name: str) -> Any:
     """``auto``: CUDA when available, else CPU (the harness's rule)."""
     import torch
 
-    from harness.run import resolve_device as harness_resolve
+    from harness.config import resolve_device as harness_resolve
 
     try:
         device = harness_resolve(name)
@@ -282,7 +282,7 @@ def resolve_device(name: str) -> Any:
 def load_policy(cfg: Any, weights_path: str, device: Any, stochastic: bool) -> Any:
     """The run's SAC (built as in training) with the saved policy weights loaded."""
     from harness.envs import spaces_only
-    from harness.run import build_algorithm
+    from harness.policy import build_algorithm
 
     state = read_weights(weights_path, device)
     check_weights_config(state.get("config"), cfg, weights_path)
@@ -328,7 +328,7 @@ def scored_episodes(algo: Any, cfg: Any, seed: int, episodes: int) -> dict[str, 
     """The harness's evaluation: ``NoGradCollector(algo, envs.test)`` reset, then
     ``collect(n_episode=episodes)``, on freshly built, seeded test envs."""
     from harness.envs import make_envs
-    from harness.run import NoGradCollector
+    from harness.policy import NoGradCollector
     from harness.seeding import seed_everything
 
     seed_everything(seed)  # used only by --stochastic (a deterministic eval draws nothing)
@@ -402,7 +402,7 @@ def rendered_episodes(algo: Any, task: str, seed: int, out: Outputs) -> Rendered
     """Play ``out.episodes`` episodes in a gymnasium env, render the frames, write files."""
     from tianshou.env import DummyVectorEnv
 
-    from harness.run import NoGradCollector
+    from harness.policy import NoGradCollector
     from harness.seeding import seed_everything
 
     env = _recording_env(task, out)
@@ -551,7 +551,7 @@ def evaluate(args: argparse.Namespace) -> int:
     algo = load_policy(cfg, plan.weights_path, device, args.stochastic)
     import torch
 
-    torch.set_num_threads(args.threads)  # process-wide settings, as harness.run.Run sets them
+    torch.set_num_threads(args.threads)  # process-wide settings, as the engine sets them
     torch.distributions.Distribution.set_default_validate_args(False)
     rule = "actions sampled from pi" if args.stochastic else "distribution mean"
     report: dict[str, Any] = {}
@@ -611,7 +611,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         return EXIT_USAGE
     except KeyboardInterrupt:
         print(f"{PROG}: interrupted", file=sys.stderr)
-        return 130
+        return EXIT_INTERRUPTED
 
 
 if __name__ == "__main__":

@@ -4,8 +4,10 @@
     python mujoco_sac.py --task Hopper-v4 --dist beta_omt --seed 0
     python mujoco_sac.py --task Hopper-v4 --dist beta_omt --seeds 0 1 2 3 4   # one process
 
-Defaults are the paper's Table 3; ``python mujoco_sac.py --help`` lists every flag. Exit codes:
-0 finished, 2 bad input (one-line message), 3 diverged (NaN/inf; ``result.json`` says where).
+Defaults are the paper's Table 3; ``python mujoco_sac.py --help`` lists every flag. Exit codes
+(``harness.exits``): 0 finished, 2 bad input (one-line message), 3 diverged (NaN/inf;
+``result.json`` says where). The arguments are checked before torch, Tianshou or TensorFlow
+load.
 """
 
 from __future__ import annotations
@@ -13,34 +15,40 @@ from __future__ import annotations
 import sys
 from collections.abc import Sequence
 
+from harness.exits import EXIT_INTERRUPTED, EXIT_USAGE
+
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Parse, validate and run; bad input exits 2 with one line on stderr."""
-    from harness.checkpoint import CheckpointError
     from harness.config import UsageError, parse_command
 
     try:
         command = parse_command(argv)
-        if command.seeds is not None:
-            from harness.group_run import execute_group
+        from harness.checkpoint import CheckpointError
 
-            return execute_group(command.config, command.seeds, command.group_noise)
-        from harness.run import execute
+        try:
+            if command.config.reference_update:
+                from harness.reference import execute
 
-        return execute(command.config)
-    except (UsageError, CheckpointError) as exc:
+                return execute(command.config)
+            from harness.engine import execute
+
+            return execute(command.config, command.seeds, command.group_noise)
+        except CheckpointError as exc:
+            raise UsageError(str(exc)) from None
+    except UsageError as exc:
         print(f"mujoco_sac.py: error: {exc}", file=sys.stderr)
-        return 2
+        return EXIT_USAGE
     except MemoryError:
         print(
             "mujoco_sac.py: error: out of memory; lower --buffer-size, --batch-size or "
             "--hidden-sizes (continue with --resume)",
             file=sys.stderr,
         )
-        return 2
+        return EXIT_USAGE
     except KeyboardInterrupt:
         print("mujoco_sac.py: interrupted; continue with --resume", file=sys.stderr)
-        return 130
+        return EXIT_INTERRUPTED
 
 
 if __name__ == "__main__":

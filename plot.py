@@ -45,6 +45,9 @@ Conventions (the paper states none of these, so they are choices made here):
 Problems with the data (missing, partial, malformed runs) produce a
 ``PlotWarning`` and the run is left out or drawn as far as it goes; the script
 never fails because of the data. Warnings are also written to ``notes.txt``.
+Bad input -- bad flags, or a ``--root`` that does not exist or is not a
+directory -- is one line ``plot.py: error: ...`` on stderr and exit 2
+(``harness.exits.EXIT_USAGE``), before anything is written.
 """
 
 from __future__ import annotations
@@ -66,6 +69,7 @@ import numpy as np
 
 import paper_results as paper
 from harness.cli import OneLineParser
+from harness.exits import EXIT_OK, EXIT_USAGE
 
 #: The columns this script needs.
 REQUIRED_COLUMNS = ("env_step", "test_return_mean")
@@ -1051,8 +1055,14 @@ def _status_counts(statuses: Sequence[str]) -> str:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """CLI entry point: returns 0 (data problems are warnings, not errors)."""
+    """CLI entry point: returns 0 (data problems are warnings, not errors), or 2 with one line
+    on stderr for bad input (bad flags, a ``--root`` that is not a directory)."""
     args = build_parser().parse_args(argv)
+    root = Path(args.root)
+    if not root.is_dir():
+        why = "not a directory" if root.exists() else "no such directory"
+        print(f"plot.py: error: --root {root}: {why}", file=sys.stderr)
+        return EXIT_USAGE
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always", PlotWarning)
         written = run(args)
@@ -1067,7 +1077,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     previous = notes_path.read_text(encoding="utf-8") if notes_path.exists() else ""
     notes_path.write_text("".join(f"warning: {m}\n" for m in messages) + previous, encoding="utf-8")
     print(f"wrote {len(written)} files to {out} ({len(messages)} warning(s))")
-    return 0
+    return EXIT_OK
 
 
 if __name__ == "__main__":

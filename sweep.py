@@ -48,15 +48,11 @@ from typing import Any, TextIO
 
 import paper_results as paper
 from harness.cli import OneLineParser
-from harness.io import GROUP_CHECKPOINT
+from harness.exits import EXIT_DIVERGED, EXIT_INTERRUPTED, EXIT_OK, EXIT_USAGE
+from harness.io import CHECKPOINT
 
 REPO_ROOT = Path(__file__).resolve().parent
 TRAIN_CMD_ENV = "SAC_TRAIN_CMD"
-
-#: Exit codes of ``mujoco_sac.py``.
-EXIT_FINISHED = 0
-EXIT_BAD_INPUT = 2
-EXIT_DIVERGED = 3
 
 #: Flags that the sweep sets itself and that may not be passed after ``--``.
 RESERVED_FLAGS = frozenset(
@@ -273,7 +269,7 @@ def _processes(
             members = [dataclasses.replace(spec, seed=s) for s in group]
             todo = [m for m in members if run_state(m.run_dir(root)) != "done"]
             first = members[0].run_dir(root)
-            seeds = list(group) if (first / GROUP_CHECKPOINT).exists() else [m.seed for m in todo]
+            seeds = list(group) if (first / CHECKPOINT).exists() else [m.seed for m in todo]
             procs.append(("resume", todo, seeds))
             resumed.update(todo)
     for cell in cells.values():
@@ -333,18 +329,16 @@ def classify(job: Job, rc: int, duration_s: float, root: Path) -> None:
     """
     job.rc = rc
     job.duration_s = duration_s
-    if rc == EXIT_BAD_INPUT:
+    if rc == EXIT_USAGE:
         why = "bad input (exit 2)"
     elif rc < 0:
         why = f"killed by signal {-rc}"
-    elif rc in (EXIT_FINISHED, EXIT_DIVERGED):
+    elif rc in (EXIT_OK, EXIT_DIVERGED):
         why = f"exit {rc} but no result.json"
     else:
         why = f"crashed (exit {rc})"
     for run in job.runs:
-        run.result = (
-            None if rc == EXIT_BAD_INPUT else read_json(run.spec.run_dir(root) / "result.json")
-        )
+        run.result = None if rc == EXIT_USAGE else read_json(run.spec.run_dir(root) / "result.json")
         if run.result is None:
             run.status, run.note = "failed", why
         else:
@@ -678,7 +672,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                 print(f"# skip {run.spec.name}: {run.status} {run.note}".rstrip())
         for job in jobs:
             print(shlex.join(job.cmd))
-        return 0
+        return EXIT_OK
 
     if args.ray:
         try:
@@ -688,7 +682,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                 "sweep: --ray needs the 'ray' package (pip install ray)",
                 file=sys.stderr,
             )
-            return 2
+            return EXIT_USAGE
 
     counter = [1]
     n_todo = len(runs) - n_skip
@@ -712,7 +706,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     print(summary_table(runs, jobs))
     _write_summary(runs, jobs, root)
     if interrupted:
-        return 130
+        return EXIT_INTERRUPTED
     log_of = {id(r): j.log for j in jobs for r in j.runs}
     failed = [r for r in runs if r.failed]
     if failed:
@@ -720,7 +714,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         for r in failed:
             print(f"  {r.spec.name}: {r.note} (log: {log_of[id(r)]})", file=sys.stderr)
         return 1
-    return 0
+    return EXIT_OK
 
 
 def _write_summary(runs: Sequence[RunOutcome], jobs: Sequence[Job], root: Path) -> None:
@@ -760,4 +754,4 @@ if __name__ == "__main__":
         sys.exit(main())
     except BrokenPipeError:  # e.g. `--dry-run | head`
         sys.stdout = None  # type: ignore[assignment]
-        sys.exit(0)
+        sys.exit(EXIT_OK)

@@ -1,31 +1,31 @@
 #!/usr/bin/env python
-"""Per-run gradient-update time of grouped runs against FastSAC's single update.
+"""Per-run gradient-update time of grouped runs against Tianshou's single ``SAC.update``.
 
     python benchmarks/grouped_update.py                 # K = 1, 2, 5, 10; beta_omt; 256x256
     python benchmarks/grouped_update.py --ks 1 5 --reps 3 --updates 10
-    python benchmarks/grouped_update.py --quick         # smoke test, a few seconds
+    python benchmarks/grouped_update.py --quick         # smoke test (tiny networks)
 
 What is timed: ``--updates`` consecutive gradient updates (mini-batch gathering included) of
-FastSAC (``harness.fast_sac.FastSAC.update``, the CLI's default) and of a
-:class:`harness.grouped.GroupedSAC` of K members (``gather_batch`` + ``update``), Hopper's
-dimensions (obs 11, action 3), batch 256, the paper's 256x256 networks, fp32, one thread, from
-a replay buffer of random transitions. Grouped modes: ``shared`` (the default: one noise draw
-for all members), ``per_member`` (a generator per member, distribution calls looped over K)
-and ``shared-batched`` (``exact_narrow_layers=False``: the critics' one-output layer as one
-``baddbmm``, not bitwise per member, to show what the exact layers cost).
+Tianshou's ``SAC.update`` on one harness algorithm (:func:`harness.policy.build_algorithm`, the
+``--reference-update`` path's update) and of a :class:`harness.update.GroupedSAC` of K members
+(``gather_batch`` + ``update``, the engine's update), Hopper's dimensions (obs 11, action 3),
+batch 256, the paper's 256x256 networks, fp32, one thread, from a replay buffer of random
+transitions. Grouped modes: ``shared`` (one noise draw for all members), ``per_member`` (the
+engine's default: a generator per member, distribution calls looped over K) and ``fused``
+(``shared`` with the fused Adam kernel, ``--fused-adam``). Only the update is timed: whole
+training steps, environment included, are ``benchmarks/throughput.py``'s.
 
 Measurements are interleaved: every repetition times every configuration once, in an order
 rotated by one per repetition, so load changes hit all alike; the table gives the median over
 ``--reps`` repetitions of the time per update and per run (update time / K) and the per-run
-speed-up over FastSAC. The machine's load average (``os.getloadavg()``) is printed before and
-after: on a shared machine the absolute numbers move, the ratios less.
+speed-up over ``SAC.update``. The machine's load average (``os.getloadavg()``) is printed
+before and after: on a shared machine the absolute numbers move, the ratios less.
 """
 
 from __future__ import annotations
 
 import argparse
 import os
-import platform
 import statistics
 import sys
 import time
@@ -39,6 +39,9 @@ if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "3")
 
+import harness  # noqa: E402,F401  (first: keeps TensorFlow out of TensorBoard's import)
+
+# isort: split
 import gymnasium as gym  # noqa: E402
 import torch  # noqa: E402
 from tianshou.data import Batch, ReplayBuffer  # noqa: E402
@@ -46,14 +49,17 @@ from tianshou.utils.torch_utils import policy_within_training_step  # noqa: E402
 
 from harness.config import Config  # noqa: E402
 from harness.envs import EnvBundle  # noqa: E402
-from harness.grouped import GroupedSAC, gather_batch  # noqa: E402
-from harness.run import build_algorithm  # noqa: E402
+from harness.machine import describe_cpu, machine_facts  # noqa: E402
+from harness.policy import build_algorithm  # noqa: E402
 from harness.seeding import seed_everything  # noqa: E402
+from harness.update import GroupedSAC, gather_batch  # noqa: E402
 
 OBS_DIM, ACT_DIM = 11, 3
 """Hopper-v4's observation and action dimensions."""
 
 CPU = torch.device("cpu")
+SINGLE = "SAC.update"
+"""The baseline: Tianshou's update of one run."""
 
 
 def spaces_only() -> EnvBundle:
@@ -82,8 +88,8 @@ def random_buffer(n: int, seed: int = 0) -> ReplayBuffer:
     return buffer
 
 
-def fast_step(cfg: Config, envs: EnvBundle, buffer: ReplayBuffer, batch: int) -> Callable:
-    """One FastSAC update per call."""
+def single_step(cfg: Config, envs: EnvBundle, buffer: ReplayBuffer, batch: int) -> Callable:
+    """One Tianshou ``SAC.update`` per call."""
     seed_everything(0)
     algo = build_algorithm(cfg, envs, CPU)
 
@@ -104,9 +110,7 @@ def group_step(
         algos.append(build_algorithm(cfg, envs, CPU))
     noise = "per_member" if mode == "per_member" else "shared"
     gens = [torch.Generator().manual_seed(s) for s in range(k)] if noise == "per_member" else None
-    group = GroupedSAC(
-        algos, noise=noise, generators=gens, exact_narrow_layers=mode != "shared-batched"
-    )
+    group = GroupedSAC(algos, noise=noise, generators=gens, fused_adam=mode == "fused")
     rng = np.random.default_rng(1)
 
     def step() -> None:
@@ -114,17 +118,6 @@ def group_step(
         group.update(gather_batch([buffer] * k, idx, CPU))
 
     return step
-
-
-def cpu_name() -> str:
-    """The CPU model (``/proc/cpuinfo``), else ``platform.processor()``."""
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor()
 
 
 def time_updates(step: Callable, n: int) -> float:
@@ -138,7 +131,7 @@ def time_updates(step: Callable, n: int) -> float:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--ks", type=int, nargs="+", default=[1, 2, 5, 10])
-    parser.add_argument("--modes", nargs="+", default=["shared", "per_member", "shared-batched"])
+    parser.add_argument("--modes", nargs="+", default=["shared", "per_member", "fused"])
     parser.add_argument("--dist", default="beta_omt")
     parser.add_argument("--hidden", type=int, nargs="+", default=[256, 256])
     parser.add_argument("--batch", type=int, default=256)
@@ -157,7 +150,7 @@ def main() -> None:
     cfg = Config(dist=args.dist, hidden_sizes=args.hidden, ad_backend="torch")
     buffer = random_buffer(2000 if args.quick else 10000)
     configs: dict[tuple[str, int], Callable] = {
-        ("FastSAC", 1): fast_step(cfg, envs, buffer, args.batch)
+        (SINGLE, 1): single_step(cfg, envs, buffer, args.batch)
     }
     for mode in args.modes:
         for k in args.ks:
@@ -183,15 +176,19 @@ def report(
     load_after: tuple[float, float, float],
 ) -> str:
     """The markdown table (medians over repetitions)."""
-    base = statistics.median(times[("FastSAC", 1)])
+    base = statistics.median(times[(SINGLE, 1)])
+    facts = machine_facts("cpu", torch.get_num_threads())
     lines = [
+        f"Machine: {describe_cpu(facts)}; torch CPU capability {facts['cpu_capability']}; "
+        f"{facts['torch_threads']} torch thread(s); torch {facts['torch_version']}, "
+        f"MKL {facts['mkl_version'] or '-'}",
+        "",
         f"Grouped update, {args.dist}, hidden {args.hidden}, batch {args.batch}, obs {OBS_DIM}, "
-        f"act {ACT_DIM}, fp32, 1 thread, torch {torch.__version__}, {cpu_name()}"
-        f" (median of {args.reps} x {args.updates} updates)",
+        f"act {ACT_DIM}, fp32 (median of {args.reps} x {args.updates} updates)",
         f"load average before {fmt_load(load_before)}, after {fmt_load(load_after)} "
         f"({os.cpu_count()} CPUs)",
         "",
-        "| update | K | ms per update | ms per run | per-run speed-up vs FastSAC |",
+        "| update | K | ms per update | ms per run | per-run speed-up vs SAC.update |",
         "|---|---:|---:|---:|---:|",
     ]
     for (mode, k), values in times.items():

@@ -1,68 +1,67 @@
 #!/usr/bin/env python
-"""Training throughput: stock Tianshou SAC versus the harness's variants.
+"""Training throughput: stock Tianshou SAC, the reference path and the engine (K >= 1 runs).
 
-    python benchmarks/throughput.py                          # Hopper-v4, stock vs beta_omt etc.
-    python benchmarks/throughput.py --variants stock beta_omt:reference beta_omt beta_omt:fused
-    python benchmarks/throughput.py --variants stock beta_omt:rescan beta_omt --sweep 2
-    python benchmarks/throughput.py --variants stock beta_omt beta_omt:group5 beta_omt:group5-bf16
-    python benchmarks/throughput.py --quick                  # smoke test, well under a minute
-
-What is timed: after a uniform-random warm-up of ``--warmup`` transitions (collected once and
-copied into every measurement's fresh replay buffer) and ``--burn-in`` untimed training
-steps, ``--steps`` training steps of Tianshou's ``OffPolicyTrainer`` (one environment step
-and one gradient update each, batch 256, 256x256 networks, EnvPool, ``LazyLogger``).
-Evaluation (``--eval-episodes`` deterministic episodes with the test collector) is timed
-separately and never counted in training steps/s.
+    python benchmarks/throughput.py                 # stock, beta_omt:reference, beta_omt, group5
+    python benchmarks/throughput.py --variants stock beta_omt beta_omt:group5 --steps 300 \
+        --repeats 2
+    python benchmarks/throughput.py --variants beta_omt beta_omt:fused beta_omt:group5-shared
+    python benchmarks/throughput.py --variants beta_omt beta_omt:group5-bf16   # bf16 if it pays
+    python benchmarks/throughput.py --quick --out /tmp/x   # smoke test, tiny nets, ~30 s
 
 Variants (``--variants``):
 
-* ``stock`` -- Tianshou's own ``SAC`` + ``SACPolicy`` + ``ContinuousActorProbabilistic``
-  (tanh-Gaussian, state-dependent sigma, as in Tianshou's MuJoCo example) with the same
-  critics, optimisers, collector, buffer and plain ``OffPolicyTrainer``;
-* ``DIST[+ABLATION...][:MODE]`` -- the harness's algorithm for that family, built by
-  ``harness.run.build_algorithm`` from a ``harness.config.Config``, with the gradient checks
-  ``Run`` installs and the harness's ``HarnessTrainer`` (once-per-transition NaN check,
-  ``IncrementalNullCheckMixin``). MODE ``default`` (no suffix): the CLI's default update,
-  :class:`harness.fast_sac.FastSAC` with single-tensor Adam (bitwise Tianshou's);
-  ``fused``: ``--fused-adam``; ``reference``: ``--reference-update`` (Tianshou's
-  ``SAC.update``); ``rescan``: Tianshou's ``SAC.update`` *and* Tianshou's whole-buffer NaN
-  rescan after every step (Tianshou's trainer as it ships).
+* ``stock``: Tianshou's own SAC as it ships: ``SACPolicy`` with a tanh-Gaussian
+  ``ContinuousActorProbabilistic`` (state-dependent sigma, as Tianshou's MuJoCo example),
+  twin ``ContinuousCritic`` s, Adam, the paper's learning rates, tau, gamma and alpha,
+  Tianshou's ``Collector``, ``ReplayBuffer``, ``OffPolicyTrainer`` and ``TensorboardLogger``;
+* ``DIST[@AD_BACKEND][+ABLATION...]:reference``: :class:`harness.reference.ReferenceRun`
+  (``mujoco_sac.py --reference-update``);
+* ``DIST[@AD_BACKEND][+ABLATION...]``: :class:`harness.engine.Engine` with one seed
+  (``mujoco_sac.py --seed S``); ``DIST:fused`` adds ``--fused-adam``;
+* ``DIST:groupK[-bf16][-shared][-fused]``: the engine with seeds S .. S+K-1
+  (``mujoco_sac.py --seeds``), ``--precision bf16``, ``--group-noise shared``,
+  ``--fused-adam``. A bf16 variant runs only where :func:`harness.machine.resolve_precision`
+  allows bf16; elsewhere it is reported as skipped with the probe's one-line reason.
 
-* ``DIST:groupK[-bf16][-shared]`` -- ``mujoco_sac.py --seeds 0 .. K-1`` (``GroupRun``, fp32
-  or ``--precision bf16``, per-member noise or ``--group-noise shared``): each timed step is
-  one environment step of every member and one grouped update; "steps/s per run" is per
-  member, "in all" is K times that. The summary adds the K = 5 goals these variants allow and
-  each variant's fraction of the matrix-product bound (282 M multiply-adds per run-step at the
-  measured 256^3 rate).
+What is timed. Every measurement builds a fresh run in a temporary log directory: the
+uniform-random warm-up of ``--warmup`` env steps per run and the run's initial evaluation
+(one episode), then ``--burn-in`` untimed training steps, then ``--steps`` timed training
+steps. A training step is one env step of every run plus one gradient update of every run
+(batch ``--batch-size``, networks ``--hidden-sizes``, one torch thread by default). The
+engine is timed over ``Engine.step()`` calls. The reference run and stock are timed over one
+Tianshou ``execute_epoch`` of ``--steps`` env steps: the reference's ``epoch()`` (with
+``cfg.epoch_steps = --steps``) minus the seconds of its evaluation (``trainer.eval_time``);
+stock's trainer has no test collector. Evaluation is never counted. Every variant logs to
+TensorBoard as the CLI does (1000-step intervals); checkpoints are off.
 
-Measurements are interleaved: every repetition runs every variant once, in an order rotated by
-one per repetition, so a change in machine load hits all variants alike; each row records
-``os.getloadavg()`` before and after. The summary gives medians and each variant's ratio to
-the median of ``stock``.
+Repetitions are interleaved: each one measures every variant once, in an order rotated by one
+per repetition, so a change of machine load hits all variants alike; every row records
+``os.getloadavg()`` before and after, and the CPU share (process CPU seconds over wall
+seconds; below 1 means another process took the core). The summary gives per variant the
+medians of steps/s per run and in all (K times per run), the ratios to ``stock`` and to the
+K = 1 engine run of the same DIST (median over repetitions of the ratio within a repetition),
+and the fraction of the matrix-product bound (:func:`run_step_macs` at the 256^3 GEMM rate
+measured in the same invocation).
 
-``--sweep N`` measures N concurrent single-thread training processes against one alone (each
-a ``--worker`` subprocess of this script; the timed phases start together on a signal), i.e.
-what a sweep of independent runs gains from more jobs on this machine.
-
-Results: ``--out PREFIX`` writes ``PREFIX.csv`` (one row per measurement) and ``PREFIX.md``
-(summary tables); default ``benchmarks/results/throughput_<time>`` (git-ignored).
+Output: ``--out PREFIX`` writes ``PREFIX.csv`` (one row per measurement, with the machine
+columns), ``PREFIX.md`` (the summary) and ``PREFIX.json`` (machine facts, settings, GEMM rates,
+bound, skipped variants); default ``benchmarks/results/throughput_<time>`` (git-ignored).
 """
 
 from __future__ import annotations
 
 import argparse
-import cProfile
 import csv
 import json
 import math
 import os
 import re
 import statistics
-import subprocess
 import sys
 import tempfile
 import time
-from dataclasses import dataclass, field
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
@@ -71,272 +70,278 @@ if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "3")
 
-import harness  # noqa: E402,F401  (first: keeps TensorFlow out of TensorBoard's import)
+import torch  # noqa: E402
 
-RESULT_TAG = "THROUGHPUT_RESULT "
-READY_TAG = "THROUGHPUT_READY"
+import harness  # noqa: E402,F401  (before Tianshou: keeps TensorFlow out of TensorBoard)
+from harness.config import Config, UsageError, validate  # noqa: E402
 
-
-MODES = {
-    "default": ("default", True),
-    "fused": ("fused", True),
-    "reference": ("reference", True),
-    "rescan": ("reference", False),
-}
-"""Variant suffix -> (update: ``default``/``fused``/``reference``, incremental NaN check?).
-
-``default``, ``fused`` and ``reference`` are the CLI's default, ``--fused-adam`` and
-``--reference-update``; ``rescan`` adds Tianshou's whole-buffer NaN rescan after every step
-(with the harness's no-autograd collector, as every harness variant)."""
+GROUP = re.compile(r"group(\d+)((?:-(?:bf16|shared|fused))*)$")
 
 
 @dataclass(frozen=True)
 class Variant:
-    """One thing to measure: stock Tianshou SAC, or a harness family with one update mode."""
+    """One thing to measure (see the module docstring)."""
 
     label: str
-    stock: bool = False
+    kind: str  # "stock", "reference" or "engine"
+    base: str = ""  # DIST[@AD_BACKEND][+ABLATION...]: its K = 1 engine run is labelled so
     dist: str = ""
     ablation: tuple[str, ...] = ()
-    update: str = "default"
-    fast_trainer: bool = True
     ad_backend: str = "tfp"
-    group: int = 0
+    members: int = 1
     precision: str = "fp32"
     noise: str = "per_member"
-
-    @property
-    def members(self) -> int:
-        """Runs trained by one measurement (1 unless grouped)."""
-        return max(1, self.group)
-
-
-GROUP_MODE = re.compile(r"group(\d+)(?:-(fp32|bf16))?(-shared)?$")
-"""``:groupK[-bf16][-shared]``: ``mujoco_sac.py --seeds`` with K members (``GroupRun``), in
-bf16, with ``--group-noise shared``."""
+    fused: bool = False
 
 
 def parse_variant(spec: str) -> Variant:
-    """``stock`` or ``DIST[@AD_BACKEND][+ABLATION...][:default|:fused|:reference|:rescan|
-    :groupK|:groupK-bf16]``."""
+    """``stock``, ``BASE:reference``, ``BASE``, ``BASE:fused`` or
+    ``BASE:groupK[-bf16][-shared][-fused]`` with ``BASE = DIST[@AD_BACKEND][+ABLATION...]``."""
     if spec == "stock":
-        return Variant("stock", stock=True)
+        return Variant("stock", "stock")
     base, _, mode = spec.partition(":")
-    mode = mode or "default"
-    grouped = GROUP_MODE.match(mode)
-    if grouped and int(grouped.group(1)) < 1:
-        raise SystemExit(f"throughput.py: bad variant {spec!r} (a group needs K >= 1)")
-    if not grouped and mode not in MODES:
-        raise SystemExit(f"throughput.py: bad variant {spec!r} (suffixes: {', '.join(MODES)})")
-    dist, *ablation = base.split("+")
-    dist, _, backend = dist.partition("@")
-    from distributions.beta import AD_BACKENDS
-    from distributions.registry import FAMILIES
-
-    if backend and backend not in AD_BACKENDS:
-        raise SystemExit(f"throughput.py: unknown AD backend {backend!r}; choose {AD_BACKENDS}")
-
-    if dist not in FAMILIES:
-        raise SystemExit(f"throughput.py: unknown dist {dist!r}; choose from {sorted(FAMILIES)}")
-    update, fast_trainer = MODES["default" if grouped else mode]
+    name, *ablation = base.split("+")
+    dist, _, backend = name.partition("@")
+    common: dict[str, Any] = {
+        "base": base,
+        "dist": dist,
+        "ablation": tuple(sorted(ablation)),
+        "ad_backend": backend or "tfp",
+    }
+    if mode == "reference":
+        return Variant(spec, "reference", **common)
+    if mode in ("", "fused"):
+        return Variant(spec, "engine", fused=mode == "fused", **common)
+    group = GROUP.match(mode)
+    if not group or int(group.group(1)) < 1:
+        raise SystemExit(
+            f"throughput.py: bad variant {spec!r} (modes: reference, fused, "
+            "groupK[-bf16][-shared][-fused] with K >= 1)"
+        )
+    flags = group.group(2).split("-")
     return Variant(
-        f"{base}:{mode}",
-        dist=dist,
-        ablation=tuple(sorted(ablation)),
-        update=update,
-        fast_trainer=fast_trainer,
-        ad_backend=backend or "tfp",
-        group=int(grouped.group(1)) if grouped else 0,
-        precision=(grouped.group(2) or "fp32") if grouped else "fp32",
-        noise="shared" if grouped and grouped.group(3) else "per_member",
+        spec,
+        "engine",
+        members=int(group.group(1)),
+        precision="bf16" if "bf16" in flags else "fp32",
+        noise="shared" if "shared" in flags else "per_member",
+        fused="fused" in flags,
+        **common,
     )
 
 
 @dataclass
 class Settings:
-    """Everything a measurement needs besides the variant."""
+    """Everything a measurement needs besides its variant."""
 
     task: str = "Hopper-v4"
-    steps: int = 2000
-    warmup: int = 10_000
+    steps: int = 1000
+    warmup: int = 2000
     burn_in: int = 100
-    eval_episodes: int = 10
+    repeats: int = 3
     threads: int = 1
     seed: int = 0
     batch_size: int = 256
     buffer_size: int = 1_000_000
-    buffer_fill: int = 0
     hidden_sizes: list[int] = field(default_factory=lambda: [256, 256])
 
 
-# ----------------------------------------------------------------------------- building
-
-
-def build_stock(s: Settings, envs: Any, device: Any) -> Any:
-    """Tianshou's own SAC: ``SACPolicy`` with ``ContinuousActorProbabilistic``."""
-    from tianshou.algorithm import SAC
-    from tianshou.algorithm.modelfree.sac import SACPolicy
-    from tianshou.utils.net.common import Net
-    from tianshou.utils.net.continuous import ContinuousActorProbabilistic
-
-    from harness.config import Config
-    from harness.run import make_sac
-
-    cfg = Config(hidden_sizes=list(s.hidden_sizes))
-    obs_dim = int(math.prod(envs.observation_space.shape))
-    act_dim = int(math.prod(envs.action_space.shape))
-    net = Net(state_shape=obs_dim, hidden_sizes=s.hidden_sizes)
-    actor = ContinuousActorProbabilistic(
-        preprocess_net=net, action_shape=act_dim, unbounded=True, conditioned_sigma=True
-    ).to(device)
-    policy = SACPolicy(
-        actor=actor,
-        action_space=envs.action_space,
-        observation_space=envs.observation_space,
-    )
-    return make_sac(SAC, policy, cfg, obs_dim, act_dim, device, cfg.alpha)
-
-
-def config_for(v: Variant, s: Settings) -> Any:
-    """The harness ``Config`` of a variant (paper defaults, the benchmark's sizes)."""
-    from harness.config import Config
-
+def config_for(v: Variant, s: Settings, logdir: str) -> Config:
+    """The harness ``Config`` of a reference or engine variant: paper defaults, the
+    benchmark's sizes, one evaluation episode, no checkpoints."""
     return Config(
         task=s.task,
         dist=v.dist,
-        ablation=list(v.ablation),
         seed=s.seed,
+        ablation=list(v.ablation),
+        ad_backend=v.ad_backend,
         hidden_sizes=list(s.hidden_sizes),
         batch_size=s.batch_size,
         buffer_size=s.buffer_size,
         start_steps=s.warmup,
-        threads=s.threads,
+        total_steps=s.warmup + s.burn_in + s.steps,
+        epoch_steps=s.steps,
+        test_episodes=1,
         device="cpu",
-        ad_backend=v.ad_backend,
-        reference_update=v.update == "reference",
-        fused_adam=v.update == "fused",
+        threads=s.threads,
+        logdir=logdir,
+        checkpoint=False,
+        reference_update=v.kind == "reference",
+        fused_adam=v.fused,
         precision=v.precision,
     )
-
-
-def build_variant(v: Variant, s: Settings, envs: Any) -> tuple[Any, type]:
-    """The algorithm and the trainer class of a variant."""
-    import torch
-    from tianshou.trainer import OffPolicyTrainer
-
-    from harness.run import build_algorithm, install_gradient_checks
-
-    device = torch.device("cpu")
-    if v.stock:
-        return build_stock(s, envs, device), OffPolicyTrainer
-    cfg = config_for(v, s)
-    algo = build_algorithm(cfg, envs, device)
-    if cfg.check_finite:
-        install_gradient_checks(algo)
-    return algo, harness_trainer(incremental_null_check=v.fast_trainer)
-
-
-def harness_trainer(incremental_null_check: bool) -> type:
-    """``HarnessTrainer`` with or without the once-per-transition NaN check of new data."""
-    from tianshou.trainer import OnlineTrainer
-
-    from harness.fast_sac import IncrementalNullCheckMixin
-    from harness.run import HarnessTrainer
-
-    has_it = issubclass(HarnessTrainer, IncrementalNullCheckMixin)
-    if incremental_null_check:
-        if has_it:
-            return HarnessTrainer
-        return type("FastCheckHarnessTrainer", (IncrementalNullCheckMixin, HarnessTrainer), {})
-    if not has_it:
-        return HarnessTrainer
-    # Tianshou's own collection step: ``buffer.hasnull()`` over the whole buffer every step
-    rescan = {"_collect_training_data": OnlineTrainer._collect_training_data}
-    return type("RescanHarnessTrainer", (HarnessTrainer,), rescan)
-
-
-def warm_buffer(s: Settings) -> Any:
-    """``--warmup`` uniform-random transitions (the paper's warm-up), collected once."""
-    import torch
-    from tianshou.data import Collector, ReplayBuffer
-
-    from harness.envs import make_envs
-    from harness.seeding import seed_everything
-
-    seed_everything(s.seed)
-    envs = make_envs(s.task, s.seed, 1, True)
-    buffer = ReplayBuffer(max(s.warmup, 1))
-    algo = build_stock(s, envs, torch.device("cpu"))
-    collector = Collector(algo, envs.train, buffer)
-    collector.reset()
-    collector.collect(n_step=s.warmup, random=True)
-    return buffer
-
-
-def fill_buffer(buffer: Any, target: int) -> None:
-    """Repeat the stored transitions until ``target`` are stored (throughput at a later stage
-    of a run: Tianshou's per-step NaN check scans the whole buffer)."""
-    n = len(buffer)
-    target = min(target, buffer.maxsize)
-    if n == 0 or target <= n:
-        return
-    meta = buffer._meta
-
-    def tile(value: Any) -> None:
-        from tianshou.data import Batch
-
-        if isinstance(value, Batch):
-            for sub in value.values():
-                tile(sub)
-            return
-        pos = n
-        while pos < target:
-            k = min(n, target - pos)
-            value[pos : pos + k] = value[:k]
-            pos += k
-
-    tile(meta)
-    buffer._size = target
-    buffer._insertion_idx = target % buffer.maxsize
 
 
 # ----------------------------------------------------------------------------- measuring
 
 
-def _start(trainer: Any, env_step: int) -> None:
-    """The counters ``HarnessTrainer.start`` sets, for any ``OffPolicyTrainer``."""
-    trainer._env_step, trainer._epoch, trainer._start_epoch = env_step, 0, 0
-    trainer._current_update_step = 0
-    trainer._start_time = time.time()
-    trainer._stop_fn_flag = False
-    trainer._env_episode = 0
-
-
-def timed(phase: Any, profile_to: Path | None = None) -> dict[str, Any]:
-    """Run the timed phase ``phase()`` (under cProfile with ``profile_to``, stats written
-    there): its wall and CPU seconds and the load average before and after."""
-    profiler = cProfile.Profile() if profile_to is not None else None
+def timed(phase: Callable[[], Any]) -> dict[str, Any]:
+    """Run ``phase()``: wall and CPU seconds, load average before and after."""
     load_before = os.getloadavg()
     cpu0, t0 = time.process_time(), time.perf_counter()
-    if profiler is not None:
-        profiler.enable()
     phase()
-    if profiler is not None:
-        profiler.disable()
-    train_s, cpu_s = time.perf_counter() - t0, time.process_time() - cpu0
-    load_after = os.getloadavg()
-    if profiler is not None and profile_to is not None:
-        profile_to.parent.mkdir(parents=True, exist_ok=True)
-        profiler.dump_stats(str(profile_to))
-    return {"train_s": train_s, "cpu_s": cpu_s, "before": load_before, "after": load_after}
+    wall, cpu = time.perf_counter() - t0, time.process_time() - cpu0
+    return {"wall": wall, "cpu": cpu, "before": load_before, "after": os.getloadavg()}
 
 
-def timing_columns(timing: dict[str, Any]) -> dict[str, float]:
-    """The result columns of :func:`timed`."""
+def build_stock(s: Settings, envs: Any) -> Any:
+    """Tianshou's SAC with ``SACPolicy`` and ``ContinuousActorProbabilistic`` (as shipped)."""
+    from tianshou.algorithm import SAC
+    from tianshou.algorithm.modelfree.sac import SACPolicy
+    from tianshou.algorithm.optim import AdamOptimizerFactory
+    from tianshou.utils.net.common import Net
+    from tianshou.utils.net.continuous import ContinuousActorProbabilistic, ContinuousCritic
+
+    obs_dim = int(math.prod(envs.observation_space.shape))
+    act_dim = int(math.prod(envs.action_space.shape))
+    d = Config()
+    actor = ContinuousActorProbabilistic(
+        preprocess_net=Net(state_shape=obs_dim, hidden_sizes=s.hidden_sizes),
+        action_shape=act_dim,
+        unbounded=True,
+        conditioned_sigma=True,
+    )
+    policy = SACPolicy(
+        actor=actor, action_space=envs.action_space, observation_space=envs.observation_space
+    )
+
+    def critic() -> ContinuousCritic:
+        net = Net(
+            state_shape=obs_dim, action_shape=act_dim, hidden_sizes=s.hidden_sizes, concat=True
+        )
+        return ContinuousCritic(preprocess_net=net)
+
+    return SAC(
+        policy=policy,
+        policy_optim=AdamOptimizerFactory(lr=d.actor_lr),
+        critic=critic(),
+        critic_optim=AdamOptimizerFactory(lr=d.critic_lr),
+        critic2=critic(),
+        critic2_optim=AdamOptimizerFactory(lr=d.critic_lr),
+        tau=d.tau,
+        gamma=d.gamma,
+        alpha=d.alpha,
+        n_step_return_horizon=1,
+    )
+
+
+def measure_stock(s: Settings, logdir: str) -> dict[str, Any]:
+    """Stock Tianshou SAC: warm-up, ``execute_epoch`` of the burn-in, then the timed epoch."""
+    from tianshou.data import Collector, ReplayBuffer
+    from tianshou.trainer import OffPolicyTrainer, OffPolicyTrainerParams
+    from tianshou.utils import TensorboardLogger
+    from torch.utils.tensorboard import SummaryWriter
+
+    from harness.envs import make_envs
+    from harness.seeding import seed_everything
+
+    torch.set_num_threads(s.threads)
+    seed_everything(s.seed)
+    envs = make_envs(s.task, s.seed, 1, True)
+    algo = build_stock(s, envs)
+    collector = Collector(algo, envs.train, ReplayBuffer(s.buffer_size))
+    collector.reset()
+    if s.warmup > 0:
+        collector.collect(n_step=s.warmup, random=True)
+    logger = TensorboardLogger(SummaryWriter(logdir))
+    params = OffPolicyTrainerParams(
+        training_collector=collector,
+        test_collector=None,
+        max_epochs=2,
+        epoch_num_steps=s.steps,
+        collection_step_num_env_steps=1,
+        batch_size=s.batch_size,
+        update_step_num_gradient_steps_per_sample=1.0,
+        logger=logger,
+        show_progress=False,
+        verbose=False,
+    )
+    trainer = OffPolicyTrainer(algo, params)
+    trainer.reset(reset_collectors=False)
+    try:
+        if s.burn_in > 0:
+            trainer.params.epoch_num_steps = s.burn_in
+            trainer.execute_epoch()
+        trainer.params.epoch_num_steps = s.steps
+        return timed(trainer.execute_epoch)
+    finally:
+        logger.finalize()
+
+
+def measure_reference(v: Variant, s: Settings, logdir: str) -> dict[str, Any]:
+    """``ReferenceRun``: ``start()``, an epoch of the burn-in, then the timed epoch of
+    ``--steps`` env steps without its evaluation."""
+    from harness.reference import ReferenceRun
+
+    cfg = config_for(v, s, logdir)
+    os.makedirs(cfg.run_dir)  # what mujoco_sac.py's directory rules leave behind
+    run = ReferenceRun(cfg)
+    trainer = run.start()
+    try:
+        if s.burn_in > 0:
+            cfg.epoch_steps = s.burn_in
+            run.epoch(trainer)
+        cfg.epoch_steps = s.steps
+        eval_before = trainer.eval_time
+        timing = timed(lambda: run.epoch(trainer))
+    finally:
+        run.record.close_logger()
+    timing["eval"] = trainer.eval_time - eval_before
+    timing["wall"] -= timing["eval"]
+    return timing
+
+
+def measure_engine(v: Variant, s: Settings, logdir: str) -> dict[str, Any]:
+    """``Engine``: its members' TensorBoard loggers (as ``train()`` opens them), ``start()``,
+    the burn-in, then ``--steps`` timed ``step()`` calls."""
+    from harness.engine import Engine
+
+    cfg = config_for(v, s, logdir)
+    engine = Engine(cfg, list(range(s.seed, s.seed + v.members)), v.noise)  # type: ignore[arg-type]
+    for m in engine.members:
+        m.record.open_logger(None)
+    try:
+        engine.start()
+        for _ in range(s.burn_in):
+            engine.step()
+
+        def steps() -> None:
+            for _ in range(s.steps):
+                engine.step()
+
+        timing = timed(steps)
+    finally:
+        for m in engine.members:
+            m.record.close_logger()
+    stopped = [m.record.cfg.seed for m in engine.members if not m.record.running]
+    if stopped:
+        raise RuntimeError(f"{v.label}: the runs of seeds {stopped} diverged while measured")
+    return timing
+
+
+def measure(v: Variant, s: Settings) -> dict[str, Any]:
+    """One measurement of ``v`` in a fresh temporary log directory; its CSV row."""
+    with tempfile.TemporaryDirectory(prefix="throughput-") as logdir:
+        if v.kind == "stock":
+            timing = measure_stock(s, logdir)
+        elif v.kind == "reference":
+            timing = measure_reference(v, s, logdir)
+        else:
+            timing = measure_engine(v, s, logdir)
+    per_run = s.steps / timing["wall"]
     before, after = timing["before"], timing["after"]
     return {
-        "train_s": round(timing["train_s"], 4),
-        "cpu_share": round(timing["cpu_s"] / timing["train_s"], 3),
+        "variant": v.label,
+        "kind": v.kind,
+        "members": v.members,
+        "precision": v.precision,
+        "noise": v.noise if v.kind == "engine" else "",
+        "steps": s.steps,
+        "train_s": round(timing["wall"], 4),
+        "eval_s_excluded": round(timing.get("eval", 0.0), 4),
+        "steps_per_s": round(per_run, 3),
+        "total_steps_per_s": round(v.members * per_run, 3),
+        "cpu_share": round(timing["cpu"] / (timing["wall"] + timing.get("eval", 0.0)), 3),
         "load1_before": round(before[0], 2),
         "load1_after": round(after[0], 2),
         "load5_after": round(after[1], 2),
@@ -344,432 +349,166 @@ def timing_columns(timing: dict[str, Any]) -> dict[str, float]:
     }
 
 
-def measure(
-    v: Variant,
-    s: Settings,
-    warm: Any,
-    before_timing: Any = None,
-    profile_to: Path | None = None,
-) -> dict[str, Any]:
-    """Build a fresh run of ``v``, train ``s.steps`` steps (timed), then evaluate (timed).
-
-    :param before_timing: called right before the timed phase (the sweep's start signal).
-    :param profile_to: run the timed phase under cProfile and write the stats there.
-    """
-    import torch
-    from tianshou.data import Collector, ReplayBuffer
-    from tianshou.trainer import OffPolicyTrainerParams
-    from tianshou.utils.torch_utils import policy_within_training_step
-
-    from harness.envs import make_envs
-    from harness.run import NoGradCollector
-    from harness.seeding import seed_everything
-
-    torch.set_num_threads(s.threads)
-    torch.distributions.Distribution.set_default_validate_args(False)
-    seed_everything(s.seed)
-    envs = make_envs(s.task, s.seed, max(1, min(s.eval_episodes, 10)), True)
-    algo, trainer_cls = build_variant(v, s, envs)
-    buffer = ReplayBuffer(s.buffer_size)
-    buffer.update(warm)
-    fill_buffer(buffer, s.buffer_fill)
-    collector_cls = Collector if v.stock else NoGradCollector  # the harness's own collector
-    train_collector = collector_cls(algo, envs.train, buffer)
-    train_collector.reset(reset_buffer=False)
-    test_collector = collector_cls(algo, envs.test)
-    params = OffPolicyTrainerParams(
-        training_collector=train_collector,
-        test_collector=None,
-        max_epochs=1,
-        epoch_num_steps=s.steps,
-        collection_step_num_env_steps=1,
-        test_step_num_episodes=max(1, s.eval_episodes),
-        batch_size=s.batch_size,
-        update_step_num_gradient_steps_per_sample=1.0,
-        show_progress=False,
-        verbose=False,
-    )
-    trainer = trainer_cls(algo, params)
-    _start(trainer, s.warmup)
-    for _ in range(s.burn_in):
-        trainer._training_step()
-    trainer._policy_update_time = 0.0
-    if before_timing is not None:
-        before_timing()
-    timing = timed(trainer.execute_epoch, profile_to)
-    train_s = timing["train_s"]
-    eval_s, eval_steps = float("nan"), 0
-    if s.eval_episodes > 0:
-        test_collector.reset(reset_stats=False)
-        with policy_within_training_step(algo.policy, enabled=False):
-            t1 = time.perf_counter()
-            stats = test_collector.collect(n_episode=s.eval_episodes)
-            eval_s = time.perf_counter() - t1
-        eval_steps = stats.n_collected_steps
-    return {
-        "variant": v.label,
-        "steps": s.steps,
-        "steps_per_s": round(s.steps / train_s, 3),
-        "update_ms": round(1e3 * trainer._policy_update_time / s.steps, 3),
-        "other_ms": round(1e3 * (train_s - trainer._policy_update_time) / s.steps, 3),
-        "buffer_len": len(buffer),
-        "eval_episodes": s.eval_episodes,
-        "eval_s": round(eval_s, 4),
-        "eval_env_steps": eval_steps,
-        "threads": s.threads,
-        **timing_columns(timing),
-    }
-
-
-def measure_group(
-    v: Variant, s: Settings, warm: Any, profile_to: Path | None = None
-) -> dict[str, Any]:
-    """Like :func:`measure` for ``mujoco_sac.py --seeds 0 .. K-1``: a ``GroupRun`` whose
-    members' buffers hold the warm-up, ``s.steps`` timed group steps (one env step of every
-    member and one ``GroupedSAC.update``). steps/s is per member; evaluation is not timed."""
-    import torch
-
-    from harness.group_run import GroupRun
-
-    cfg = config_for(v, s)
-    cfg.test_episodes, cfg.checkpoint = 1, False
-    with tempfile.TemporaryDirectory(prefix="throughput-group-") as tmp:
-        cfg.logdir = tmp
-        run = GroupRun(cfg, list(range(v.group)), v.noise)  # type: ignore[arg-type]
-        for m in run.members:
-            m.buffer.update(warm)
-            fill_buffer(m.buffer, s.buffer_fill)
-            m.train_collector.reset(reset_buffer=False)
-            m.added = len(m.buffer)
-        run.env_step = s.warmup
-        update_s = [0.0]
-        inner = run.group.update
-
-        def timed_update(batch: Any) -> Any:
-            t = time.perf_counter()
-            out = inner(batch)
-            update_s[0] += time.perf_counter() - t
-            return out
-
-        run.group.update = timed_update  # type: ignore[method-assign]
-        torch.set_num_threads(s.threads)
-        for _ in range(s.burn_in):
-            run._step()
-        update_s[0] = 0.0
-
-        def steps() -> None:
-            for _ in range(s.steps):
-                run._step()
-
-        timing = timed(steps, profile_to)
-        train_s = timing["train_s"]
-        if len(run.running()) != v.group:
-            raise RuntimeError(f"{v.label}: a member diverged during the measurement")
-    return {
-        "variant": v.label,
-        "members": v.group,
-        "precision": v.precision,
-        "steps": s.steps,
-        "steps_per_s": round(s.steps / train_s, 3),
-        "total_steps_per_s": round(v.group * s.steps / train_s, 3),
-        "update_ms": round(1e3 * update_s[0] / s.steps, 3),
-        "other_ms": round(1e3 * (train_s - update_s[0]) / s.steps, 3),
-        "buffer_len": len(run.members[0].buffer),
-        "eval_episodes": 0,
-        "eval_s": float("nan"),
-        "eval_env_steps": 0,
-        "threads": s.threads,
-        **timing_columns(timing),
-    }
-
-
-def measure_variant(
-    v: Variant, s: Settings, warm: Any, before_timing: Any = None, profile_to: Path | None = None
-) -> dict[str, Any]:
-    """:func:`measure_group` for a grouped variant, else :func:`measure` (K = 1 columns)."""
-    if v.group:
-        if before_timing is not None:
-            before_timing()
-        return measure_group(v, s, warm, profile_to=profile_to)
-    row = measure(v, s, warm, before_timing=before_timing, profile_to=profile_to)
-    return {**row, "members": 1, "total_steps_per_s": row["steps_per_s"]}
-
-
 def run_interleaved(
-    variants: list[Variant],
-    s: Settings,
-    reps: int,
-    log: Any = print,
-    profile_prefix: Path | None = None,
+    variants: list[Variant], s: Settings, log: Callable[[str], None] = print
 ) -> list[dict[str, Any]]:
-    """Every repetition measures every variant once, order rotated by one per repetition.
-
-    With ``profile_prefix`` the last repetition runs under cProfile (``PREFIX_<variant>.prof``,
-    steps/s then includes the profiler's overhead and is marked ``profiled``).
-    """
-    warm = warm_buffer(s)
+    """``s.repeats`` repetitions, each measuring every variant once (order rotated by one)."""
     rows = []
-    for rep in range(reps):
+    for rep in range(s.repeats):
         k = rep % len(variants)
-        for v in variants[k:] + variants[:k]:
-            prof = None
-            if profile_prefix is not None and rep == reps - 1:
-                name = v.label.replace(":", "_").replace("+", "_")
-                prof = profile_prefix.with_name(f"{profile_prefix.name}_{name}.prof")
-            row = {"kind": "profiled" if prof else "single", "rep": rep}
-            row.update(measure_variant(v, s, warm, profile_to=prof))
+        for position, v in enumerate(variants[k:] + variants[:k]):
+            row = {"rep": rep, "position": position, **measure(v, s)}
             rows.append(row)
-            tag = " (profiled)" if prof else ""
             log(
-                f"rep {rep} {v.label:>24}: {row['total_steps_per_s']:7.1f} steps/s in all, "
-                f"{row['steps_per_s']:7.1f} per run{tag} "
-                f"(update {row['update_ms']:.2f} ms, rest {row['other_ms']:.2f} ms; "
-                f"eval {row['eval_s']:.2f} s) load {row['load1_before']:.2f}"
+                f"rep {rep} {v.label:>24}: {row['total_steps_per_s']:8.1f} steps/s in all, "
+                f"{row['steps_per_s']:7.1f} per run (cpu share {row['cpu_share']:.2f}, "
+                f"load {row['load1_before']:.2f} -> {row['load1_after']:.2f})"
             )
     return rows
 
 
-# ----------------------------------------------------------------------------- sweep
+# ----------------------------------------------------------------------------- the bound
 
 
-def _worker_cmd(variant: str, s: Settings) -> list[str]:
-    cmd = [sys.executable, str(Path(__file__).resolve()), "--worker", "--variants", variant]
-    cmd += ["--task", s.task, "--steps", str(s.steps), "--warmup", str(s.warmup)]
-    cmd += ["--burn-in", str(s.burn_in), "--threads", "1", "--eval-episodes", "0"]
-    cmd += ["--buffer-size", str(s.buffer_size), "--buffer-fill", str(s.buffer_fill)]
-    cmd += ["--hidden-sizes", *map(str, s.hidden_sizes), "--seed", str(s.seed)]
-    return cmd
+def run_step_macs(
+    obs_dim: int, act_dim: int, hidden: list[int], batch: int, updates: int = 1
+) -> int:
+    """Multiply-adds of the matrix products of one run-step: ``updates`` SAC updates on a
+    mini-batch of ``batch`` plus the actor's forward pass on one observation (collection).
+
+    With o = ``obs_dim``, a = ``act_dim`` and widths h_1 .. h_n, the forward MACs per sample:
+
+        A = o h_1 + sum_i h_i h_(i+1) + 2 a h_n     (actor: trunk and its two heads)
+        C = (o + a) h_1 + sum_i h_i h_(i+1) + h_n    (one critic on [s, a])
+
+    and a linear layer's backward costs its forward once for the weight gradient and once for
+    the input gradient (none into data: observations, or [s, a] in the critic step). Per sample:
+
+        target  A + 2C                      actor at s', both target critics; no backward
+        critics 2C + 2C + (2C - 2(o+a)h_1)  forward, weight grads, input grads
+        actor   A + 2C + 2C + (2A - o h_1)  actor and both critics forward; the critics' input
+                                            grads only (weights detached); the actor's grads
+        sum     4A + 12C - 2(o+a)h_1 - o h_1
+
+    so MACs = ``updates`` x ``batch`` x (4A + 12C - 2(o+a)h_1 - o h_1) + A. Hopper-v4
+    (o = 11, a = 3), 256x256, batch 256: A = 69,888, C = 69,376, 282,202,368 (282.2 M).
+    Tianshou's own ``SAC.update`` also computes the critics' weight gradients in the actor
+    step (+2C per sample, 35.5 M on Hopper) and discards them; the bound counts the useful work.
+    """
+    h = list(hidden)
+    inner = sum(x * y for x, y in zip(h, h[1:]))
+    actor = obs_dim * h[0] + inner + 2 * act_dim * h[-1]
+    critic = (obs_dim + act_dim) * h[0] + inner + h[-1]
+    per_sample = 4 * actor + 12 * critic - 2 * (obs_dim + act_dim) * h[0] - obs_dim * h[0]
+    return updates * batch * per_sample + actor
 
 
-def run_workers(variant: str, s: Settings, n: int) -> list[dict[str, Any]]:
-    """Start ``n`` single-thread workers, release their timed phases together, collect."""
-    env = {**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
-    procs = [
-        subprocess.Popen(
-            _worker_cmd(variant, s),
-            stdin=subprocess.PIPE,
-            stdout=subprocess.PIPE,
-            stderr=subprocess.DEVNULL,
-            text=True,
-            env=env,
-            cwd=ROOT,
-        )
-        for _ in range(n)
-    ]
-    try:
-        for p in procs:
-            assert p.stdout is not None
-            for line in p.stdout:
-                if line.startswith(READY_TAG):
-                    break
-            else:
-                raise RuntimeError(f"worker exited with {p.wait()} before it was ready")
-        for p in procs:
-            assert p.stdin is not None
-            p.stdin.write("go\n")
-            p.stdin.flush()
-        results = []
-        for p in procs:
-            assert p.stdout is not None
-            out, _ = p.communicate(timeout=3600)
-            lines = [x for x in out.splitlines() if x.startswith(RESULT_TAG)]
-            if p.returncode != 0 or not lines:
-                raise RuntimeError(f"worker failed with exit code {p.returncode}")
-            results.append(json.loads(lines[-1][len(RESULT_TAG) :]))
-        return results
-    finally:
-        for p in procs:
-            if p.poll() is None:
-                p.kill()
-
-
-def run_sweep(variant: str, s: Settings, n: int, reps: int, log: Any = print) -> list[dict]:
-    """Alternate one worker alone and ``n`` together, ``reps`` times."""
-    rows = []
-    for rep in range(reps):
-        for k in (1, n):
-            res = run_workers(variant, s, k)
-            total = sum(r["steps_per_s"] for r in res)
-            each = ", ".join(f"{r['steps_per_s']:.1f}" for r in res)
-            for i, r in enumerate(res):
-                rows.append({"kind": f"sweep{k}", "rep": rep, "worker": i, **r})
-            log(
-                f"sweep rep {rep}: {k} concurrent 1-thread {variant}: {total:7.1f} steps/s in "
-                f"all ({each}) "
-                f"load {res[0]['load1_before']:.2f}"
-            )
-    return rows
+def gemm_rate(dtype: str, threads: int, n: int = 256, reps: int = 40, rounds: int = 5) -> float:
+    """Multiply-adds per second of an ``n``^3 ``torch.mm`` (the best of ``rounds``)."""
+    torch.set_num_threads(threads)
+    dt = {"fp32": torch.float32, "bf16": torch.bfloat16}[dtype]
+    gen = torch.Generator().manual_seed(0)
+    a = torch.randn(n, n, generator=gen).to(dt)
+    b = torch.randn(n, n, generator=gen).to(dt)
+    best = math.inf
+    with torch.inference_mode():
+        for _ in range(5):
+            torch.mm(a, b)
+        for _ in range(rounds):
+            t = time.perf_counter()
+            for _ in range(reps):
+                torch.mm(a, b)
+            best = min(best, (time.perf_counter() - t) / reps)
+    return n**3 / best
 
 
 # ----------------------------------------------------------------------------- reporting
 
 
-def omt_reference(label: str) -> str:
-    """The beta_omt variant a variant is compared with: same mode suffix (``beta_ad@torch:fused``
-    -> ``beta_omt:fused``)."""
-    mode = label.partition(":")[2]
-    return f"beta_omt:{mode}" if mode else "beta_omt"
+def machine_line(facts: dict[str, Any]) -> str:
+    """Where it ran: CPU, torch's CPU capability, threads, torch / MKL / oneDNN versions."""
+    from harness.machine import describe_cpu
+
+    return (
+        f"Machine: {describe_cpu(facts)}; torch CPU capability {facts['cpu_capability']}; "
+        f"{facts['torch_threads']} torch thread(s) of {facts['logical_cores']} logical cores; "
+        f"torch {facts['torch_version']}, MKL {facts['mkl_version'] or '-'}, "
+        f"oneDNN {facts['mkldnn_version'] or '-'}, NumPy {facts['numpy_version']}"
+    )
 
 
-def paired_ratio(
-    single: list[dict[str, Any]], label: str, ref: str, key: str = "steps_per_s"
-) -> float | None:
-    """Median over repetitions of ``key``(label) / ``key``(ref) within the same repetition.
-
-    Both ran back to back in every repetition, so a load change between repetitions cancels;
-    on a shared machine this is steadier than the ratio of the two medians.
-    """
-    by_rep: dict[Any, dict[str, float]] = {}
-    for r in single:
-        by_rep.setdefault(r["rep"], {})[r["variant"]] = r[key]
-    ratios = [v[label] / v[ref] for v in by_rep.values() if label in v and ref in v]
+def paired(rows: list[dict[str, Any]], label: str, ref: str) -> float | None:
+    """Median over repetitions of total steps/s of ``label`` / ``ref`` in the same repetition
+    (both ran back to back, so a load change between repetitions cancels)."""
+    by_rep: dict[int, dict[str, float]] = {}
+    for r in rows:
+        by_rep.setdefault(r["rep"], {})[r["variant"]] = r["total_steps_per_s"]
+    ratios = [x[label] / x[ref] for x in by_rep.values() if label in x and ref in x]
     return statistics.median(ratios) if ratios else None
 
 
-#: Multiply-adds of one SAC run-step at the paper's sizes on Hopper-v4 (obs 11, act 3,
-#: 256x256, batch 256): target (actor + 2 target critics), critic step (2 critics forward
-#: and backward) and actor step (actor and 2 critics forward, backward through both).
-RUN_STEP_MACS = 282e6
-
-
-def gemm_rate(dtype: str, threads: int, n: int = 256, reps: int = 200) -> float:
-    """Measured multiply-adds per second of one ``n``^3 matrix product (``torch.mm``)."""
-    import torch
-
-    torch.set_num_threads(threads)
-    dt = {"fp32": torch.float32, "bf16": torch.bfloat16}[dtype]
-    a, b = torch.randn(n, n).to(dt), torch.randn(n, n).to(dt)
-    for _ in range(20):
-        torch.mm(a, b)
-    t = time.perf_counter()
-    for _ in range(reps):
-        torch.mm(a, b)
-    return reps * n**3 / (time.perf_counter() - t)
-
-
-def _fmt(x: float | None, spec: str = ".2f") -> str:
+def _f(x: float | None, spec: str = ".2f") -> str:
     return "-" if x is None else format(x, spec)
 
 
-def goals(single: list[dict[str, Any]], med: dict[str, float]) -> list[str]:
-    """The grouped-run goals (K = 5) that the measured variants allow, paired per repetition."""
-    checks = [
-        ("beta_omt:group5", "beta_omt:default", "K=5 beta_omt fp32 / single beta_omt", 1.3),
-        ("beta_omt:group5-bf16", "beta_omt:default", "K=5 beta_omt bf16 / single beta_omt", 1.8),
-        ("beta_omt:group5-bf16", "stock", "K=5 beta_omt bf16 / stock Tianshou SAC", 2.5),
-        ("beta_ad:group5", "beta_omt:group5", "K=5 beta_ad / K=5 beta_omt, fp32", 0.9),
-        ("beta_ad:group5-bf16", "beta_omt:group5-bf16", "K=5 beta_ad / K=5 beta_omt, bf16", 0.9),
-        ("beta_ad:group5-shared", "beta_omt:group5-shared", "the same, fp32, shared noise", 0.9),
-    ]
-    out = []
-    for label, ref, what, goal in checks:
-        if label in med and ref in med:
-            ratio = paired_ratio(single, label, ref, "total_steps_per_s")
-            verdict = "met" if ratio is not None and ratio >= goal else "missed"
-            out.append(f"| {what} (total steps/s) | {_fmt(ratio)} | >= {goal} | {verdict} |")
-    if out:
-        out = ["", "| goal | measured | target | |", "|---|---:|---:|---|", *out]
-    return out
-
-
-def gemm_bound(single: list[dict[str, Any]], med: dict[str, float], rates: dict) -> list[str]:
-    """Total run-steps/s of each variant as a fraction of the matrix-product bound
-    (``RUN_STEP_MACS`` per run-step at the measured 256^3 rate of its precision)."""
-    if not rates:
-        return []
+def summarize(
+    rows: list[dict[str, Any]],
+    variants: list[Variant],
+    skipped: dict[str, str],
+    macs: int,
+    rates: dict[str, float],
+) -> str:
+    """The Markdown table of medians, ratios and fractions of the bound, then the bound and
+    the skipped variants."""
     out = [
-        "",
-        f"GEMM bound: {RUN_STEP_MACS / 1e6:.0f} M multiply-adds per run-step; measured 256^3 "
-        + ", ".join(f"{k} {v / 1e9:.1f} G multiply-adds/s" for k, v in rates.items())
-        + ". L2 use of one [K, 256, 256] activation: K x 256 KiB in fp32, K x 128 KiB in bf16.",
-        "",
-        "| variant | total steps/s | bound steps/s | fraction of bound |",
-        "|---|---:|---:|---:|",
+        "| variant | K | steps/s per run | steps/s in all | range in all | x stock "
+        "| x K=1 engine | fraction of bound | cpu share | load1 | n |",
+        "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
     ]
-    for lab in med:
-        mine = [r for r in single if r["variant"] == lab]
-        precision = mine[0].get("precision", "fp32")
-        if lab == "stock" or precision not in rates:
+    labels = {r["variant"] for r in rows}
+    for v in variants:
+        mine = [r for r in rows if r["variant"] == v.label]
+        if not mine:
             continue
-        total = statistics.median(r["total_steps_per_s"] for r in mine)
-        bound = rates[precision] / RUN_STEP_MACS
-        out.append(f"| {lab} | {total:.1f} | {bound:.0f} | {total / bound:.2f} |")
-    return out
-
-
-def summarize(rows: list[dict[str, Any]], sweep_n: int, rates: dict | None = None) -> str:
-    """Markdown tables: medians per variant (per run and in all) with ratios to stock and
-    single beta_omt, the grouped-run goals, the GEMM bound, and the sweep."""
-    single = [r for r in rows if r["kind"] == "single"]
-    labels = list(dict.fromkeys(r["variant"] for r in single))
-    med = {
-        lab: statistics.median(r["total_steps_per_s"] for r in single if r["variant"] == lab)
-        for lab in labels
-    }
-    stock = med.get("stock")
-    one = med.get("beta_omt:default")
-    out = [
-        "| variant | K | steps/s per run | steps/s in all (median) | min-max | x stock "
-        "| x single beta_omt | x beta_omt, same mode (paired) | update ms | rest ms "
-        "| eval s | load1 | n |",
-        "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
-    ]
-    for lab in labels:
-        mine = [r for r in single if r["variant"] == lab]
-        tot = [r["total_steps_per_s"] for r in mine]
-        ref = omt_reference(lab)
-        vs_omt = paired_ratio(single, lab, ref) if lab != ref and ref in med else None
-        evals = [r["eval_s"] for r in mine if not math.isnan(r["eval_s"])]
+        total = [r["total_steps_per_s"] for r in mine]
+        engine1 = v.base if v.base in labels and v.label != v.base and v.kind != "stock" else None
+        rate = rates.get(v.precision)
+        bound = rate / macs if rate else None
         out.append(
-            f"| {lab} | {mine[0].get('members', 1)} "
-            f"| {statistics.median(r['steps_per_s'] for r in mine):.1f} | {med[lab]:.1f} "
-            f"| {min(tot):.1f}-{max(tot):.1f} "
-            f"| {_fmt(med[lab] / stock if stock else None)} "
-            f"| {_fmt(med[lab] / one if one else None)} | {_fmt(vs_omt)} "
-            f"| {statistics.median(r['update_ms'] for r in mine):.2f} "
-            f"| {statistics.median(r['other_ms'] for r in mine):.2f} "
-            f"| {statistics.median(evals) if evals else float('nan'):.2f} "
+            f"| {v.label} | {v.members} "
+            f"| {statistics.median(r['steps_per_s'] for r in mine):.1f} "
+            f"| {statistics.median(total):.1f} | {min(total):.1f}-{max(total):.1f} "
+            f"| {_f(paired(rows, v.label, 'stock') if 'stock' in labels else None)} "
+            f"| {_f(paired(rows, v.label, engine1) if engine1 else None)} "
+            f"| {_f(statistics.median(total) / bound if bound else None, '.3f')} "
+            f"| {statistics.median(r['cpu_share'] for r in mine):.2f} "
             f"| {statistics.median(r['load1_before'] for r in mine):.2f} | {len(mine)} |"
         )
-    out += goals(single, med)
-    out += gemm_bound(single, med, rates or {})
-    alone = [r for r in rows if r["kind"] == "sweep1"]
-    together = [r for r in rows if r["kind"] == f"sweep{sweep_n}"]
-    if alone and together and sweep_n > 1:
-        reps = sorted({r["rep"] for r in together})
-        groups = [[r for r in together if r["rep"] == k] for k in reps]
-        one = statistics.median(r["steps_per_s"] for r in alone)
-        all_n = statistics.median(sum(r["steps_per_s"] for r in g) for g in groups)
-        # steps per CPU-second: what N runs would give if each had its own core
-        one_cpu = statistics.median(r["steps_per_s"] / r["cpu_share"] for r in alone)
-        all_cpu = statistics.median(
-            sum(r["steps_per_s"] / r["cpu_share"] for r in g) for g in groups
+    out += [
+        "",
+        f"Matrix-product bound: {macs / 1e6:.1f} M multiply-adds per run-step; 256^3 GEMM "
+        + ", ".join(
+            f"{p} {r / 1e9:.1f} G multiply-adds/s ({r / macs:.0f} run-steps/s)"
+            for p, r in rates.items()
         )
-        share1 = statistics.median(r["cpu_share"] for r in alone)
-        share_n = statistics.median(r["cpu_share"] for r in together)
-        out += [
-            "",
-            f"| sweep ({alone[0]['variant']}, 1 thread each) | steps/s in all (median) "
-            "| x one run | CPU share per run | x one run per CPU-second | load1 (median) |",
-            "|---|---:|---:|---:|---:|---:|",
-            f"| 1 run | {one:.1f} | 1.00 | {share1:.2f} | 1.00 | "
-            f"{statistics.median(r['load1_before'] for r in alone):.2f} |",
-            f"| {sweep_n} concurrent runs | {all_n:.1f} | {all_n / one:.2f} | {share_n:.2f} "
-            f"| {all_cpu / one_cpu:.2f} | "
-            f"{statistics.median(r['load1_before'] for r in together):.2f} |",
-        ]
+        + ". x stock and x K=1 engine: median over repetitions of the ratio of total steps/s "
+        "within a repetition.",
+    ]
+    for label, why in skipped.items():
+        out.append(f"\nSkipped {label}: {why}")
     return "\n".join(out)
 
 
-def write_results(prefix: Path, rows: list[dict[str, Any]], summary: str, header: str) -> None:
-    """``prefix.csv`` with every row and ``prefix.md`` with the summary."""
+def write_results(prefix: Path, rows: list[dict[str, Any]], md: str, meta: dict[str, Any]) -> None:
+    """``PREFIX.csv`` (every row), ``PREFIX.md`` (the summary), ``PREFIX.json`` (``meta``)."""
     prefix.parent.mkdir(parents=True, exist_ok=True)
     keys = list(dict.fromkeys(k for r in rows for k in r))
-    with open(prefix.with_suffix(".csv"), "w", newline="") as fh:
+    with open(f"{prefix}.csv", "w", newline="") as fh:
         writer = csv.DictWriter(fh, fieldnames=keys)
         writer.writeheader()
         writer.writerows(rows)
-    prefix.with_suffix(".md").write_text(f"{header}\n\n{summary}\n")
+    Path(f"{prefix}.md").write_text(md + "\n")
+    Path(f"{prefix}.json").write_text(json.dumps(meta, indent=2) + "\n")
 
 
 # ----------------------------------------------------------------------------- CLI
@@ -778,107 +517,134 @@ def write_results(prefix: Path, rows: list[dict[str, Any]], summary: str, header
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="throughput.py",
-        description="Training steps/s of stock Tianshou SAC and the harness variants.",
+        description="Training steps/s of stock Tianshou SAC, the reference path and the engine.",
         formatter_class=argparse.ArgumentDefaultsHelpFormatter,
     )
+    d = Settings()
     a = p.add_argument
-    a("--task", default="Hopper-v4")
-    a("--variants", nargs="+", default=["stock", "beta_omt", "tanh_normal"])
-    a("--steps", type=int, default=2000, help="timed training steps per measurement")
-    a("--warmup", type=int, default=10_000, help="random warm-up transitions (untimed)")
-    a("--burn-in", type=int, default=100, help="untimed training steps before timing")
-    a("--reps", type=int, default=3, help="repetitions (interleaved)")
-    a("--threads", type=int, default=1, help="torch threads of the in-process measurements")
-    a("--eval-episodes", type=int, default=10, help="evaluation episodes (timed apart)")
-    a("--buffer-size", type=int, default=1_000_000)
-    a("--buffer-fill", type=int, default=0, help="pad the buffer to N transitions first")
-    a("--hidden-sizes", type=int, nargs="+", default=[256, 256])
-    a("--seed", type=int, default=0)
-    a("--sweep", type=int, default=2, help="N concurrent 1-thread runs vs one (0: skip)")
-    a("--sweep-variant", default=None, help="variant of the sweep (default: first non-stock)")
-    a("--sweep-reps", type=int, default=None, help="sweep repetitions (default: --reps)")
-    a("--out", default=None, help="output prefix (default benchmarks/results/throughput_<t>)")
-    a("--quick", action="store_true", help="smoke test: tiny steps, one repetition")
-    a("--profile", action="store_true", help="one extra repetition under cProfile (.prof)")
-    a("--worker", action="store_true", help=argparse.SUPPRESS)
+    a("--task", default=d.task)
+    a(
+        "--variants",
+        nargs="+",
+        default=["stock", "beta_omt:reference", "beta_omt", "beta_omt:group5"],
+    )
+    a("--steps", type=int, default=d.steps, help="timed training steps per measurement")
+    a("--warmup", type=int, default=d.warmup, help="uniform-random warm-up steps per run")
+    a("--burn-in", type=int, default=d.burn_in, help="untimed training steps before timing")
+    a("--repeats", "--reps", type=int, default=d.repeats, help="interleaved repetitions")
+    a("--threads", type=int, default=d.threads, help="torch threads")
+    a("--seed", type=int, default=d.seed, help="seed of a run; a group has seeds S .. S+K-1")
+    a("--batch-size", type=int, default=d.batch_size)
+    a("--buffer-size", type=int, default=d.buffer_size)
+    a("--hidden-sizes", type=int, nargs="+", default=d.hidden_sizes)
+    a("--out", default=None, help="output prefix (default benchmarks/results/throughput_<time>)")
+    a("--quick", action="store_true", help="smoke test: 32x32 nets, batch 64, 30 steps, 1 repeat")
     return p
 
 
 def settings_from(ns: argparse.Namespace) -> Settings:
-    return Settings(
-        task=ns.task,
-        steps=ns.steps,
-        warmup=ns.warmup,
-        burn_in=ns.burn_in,
-        eval_episodes=ns.eval_episodes,
-        threads=ns.threads,
-        seed=ns.seed,
-        buffer_size=ns.buffer_size,
-        buffer_fill=ns.buffer_fill,
-        hidden_sizes=list(ns.hidden_sizes),
-    )
+    """The settings of the parsed command line (``--quick``: tiny ones)."""
+    if ns.quick:
+        ns.steps, ns.warmup, ns.burn_in, ns.repeats = 30, 300, 5, 1
+        ns.batch_size, ns.buffer_size, ns.hidden_sizes = 64, 5000, [32, 32]
+    return Settings(**{f.name: getattr(ns, f.name) for f in fields(Settings)})
 
 
-def apply_quick(ns: argparse.Namespace) -> None:
-    """Tiny sizes for a smoke test."""
-    ns.steps, ns.warmup, ns.burn_in, ns.reps = 40, 300, 5, 1
-    ns.eval_episodes, ns.buffer_size = 1, 5000
-    ns.sweep = min(ns.sweep, 2)
-    ns.sweep_reps = 1
+def check_variants(
+    variants: list[Variant], s: Settings, threads: int
+) -> tuple[list[Variant], dict[str, str]]:
+    """Validate each variant's config (a bad one exits); drop the bf16 variants the
+    hardware probe refuses, with the probe's one-line reason."""
+    from harness.machine import PrecisionError, resolve_precision
 
-
-def worker_main(ns: argparse.Namespace) -> int:
-    """One measurement in a subprocess: set up, report ready, wait for 'go', time, report."""
-    s = settings_from(ns)
-    v = parse_variant(ns.variants[0])
-    warm = warm_buffer(s)
-
-    def wait_for_go() -> None:
-        print(READY_TAG, flush=True)
-        sys.stdin.readline()
-
-    row = measure_variant(v, s, warm, before_timing=wait_for_go)
-    print(RESULT_TAG + json.dumps(row), flush=True)
-    return 0
+    runnable, skipped, bf16_refusal = [], {}, None
+    for v in variants:
+        if v.kind != "stock":
+            try:
+                validate(config_for(v, s, tempfile.gettempdir()), members=v.members)
+            except UsageError as exc:
+                raise SystemExit(f"throughput.py: {v.label}: {exc}") from None
+        if v.precision == "bf16":
+            if bf16_refusal is None:
+                try:
+                    resolve_precision("bf16", "cpu", threads)
+                    bf16_refusal = ""
+                except PrecisionError as exc:
+                    bf16_refusal = str(exc)
+            if bf16_refusal:
+                skipped[v.label] = bf16_refusal
+                continue
+        runnable.append(v)
+    return runnable, skipped
 
 
 def main(argv: list[str] | None = None) -> int:
+    from harness.envs import probe_spaces
+    from harness.machine import describe_cpu, machine_facts
+
     ns = build_parser().parse_args(argv)
-    if ns.worker:
-        return worker_main(ns)
-    if ns.quick:
-        apply_quick(ns)
-    variants = [parse_variant(x) for x in ns.variants]
     s = settings_from(ns)
+    torch.set_num_threads(s.threads)
+    # the harness's setting (Engine and ReferenceRun set it), for every variant alike
+    torch.distributions.Distribution.set_default_validate_args(False)
+    variants, skipped = check_variants([parse_variant(x) for x in ns.variants], s, s.threads)
+    if len({v.label for v in variants}) != len(variants):
+        raise SystemExit("throughput.py: a variant is listed twice")
+    facts = machine_facts("cpu", s.threads)
+    obs_space, act_space = probe_spaces(s.task)
+    obs_dim, act_dim = int(math.prod(obs_space.shape)), int(math.prod(act_space.shape))
+    macs = run_step_macs(obs_dim, act_dim, s.hidden_sizes, s.batch_size)
     stamp = time.strftime("%Y%m%d-%H%M%S")
     prefix = Path(ns.out) if ns.out else ROOT / "benchmarks" / "results" / f"throughput_{stamp}"
-    header = (
-        f"# Throughput {stamp}: {s.task}, {s.steps} timed steps after {s.warmup} warm-up "
-        f"(+{s.burn_in} burn-in), {ns.reps} reps, {s.threads} torch thread(s), batch "
-        f"{s.batch_size}, hidden {s.hidden_sizes}, buffer {s.buffer_size}"
-        + (f" padded to {s.buffer_fill}" if s.buffer_fill else "")
-        + f"; cores {len(os.sched_getaffinity(0))}; command: {' '.join(sys.argv)}"
+    header = [
+        f"# Throughput {stamp}",
+        "",
+        machine_line(facts),
+        "",
+        f"{s.task} (obs {obs_dim}, act {act_dim}), hidden {s.hidden_sizes}, batch "
+        f"{s.batch_size}, buffer {s.buffer_size}; {s.steps} timed steps after {s.warmup} "
+        f"warm-up and {s.burn_in} burn-in steps; {s.repeats} interleaved repetition(s); "
+        f"command: {' '.join(sys.argv)}",
+    ]
+    print("\n".join(header), flush=True)
+    load_start = os.getloadavg()
+    precisions = ["fp32"] + (["bf16"] if any(v.precision == "bf16" for v in variants) else [])
+    before = {p: gemm_rate(p, s.threads) for p in precisions}
+    rows = run_interleaved(variants, s, log=lambda m: print(m, flush=True)) if variants else []
+    after = {p: gemm_rate(p, s.threads) for p in precisions}
+    rates = {p: max(before[p], after[p]) for p in precisions}
+    load_end = os.getloadavg()
+    machine = {
+        "cpu": describe_cpu(facts),
+        "cpu_capability": facts["cpu_capability"],
+        "torch_threads": facts["torch_threads"],
+        "torch": facts["torch_version"],
+        "mkl": facts["mkl_version"],
+    }
+    rows = [{**r, **machine} for r in rows]
+    loads = (
+        f"Load average (1/5/15 min): {'/'.join(f'{x:.2f}' for x in load_start)} at the start, "
+        f"{'/'.join(f'{x:.2f}' for x in load_end)} at the end "
+        f"({facts['logical_cores']} logical cores). GEMM rate before/after the measurements: "
+        + ", ".join(f"{p} {before[p] / 1e9:.1f}/{after[p] / 1e9:.1f} G" for p in precisions)
+        + " multiply-adds/s."
     )
-    print(header, flush=True)
-    rows = run_interleaved(
-        variants,
-        s,
-        ns.reps + (1 if ns.profile else 0),
-        log=lambda m: print(m, flush=True),
-        profile_prefix=prefix if ns.profile else None,
-    )
-    if ns.sweep > 1:
-        spec = ns.sweep_variant or next((x for x in ns.variants if x != "stock"), "beta_omt")
-        spec = spec if ":" in spec or spec == "stock" else f"{spec}:default"
-        rows += run_sweep(
-            spec, s, ns.sweep, ns.sweep_reps or ns.reps, log=lambda m: print(m, flush=True)
-        )
-    precisions = {v.precision for v in variants if not v.stock}
-    rates = {p: gemm_rate(p, s.threads) for p in ("fp32", "bf16") if p in precisions}
-    summary = summarize(rows, ns.sweep, rates)
-    print(summary, flush=True)
-    write_results(prefix, rows, summary, header)
-    print(f"wrote {prefix.with_suffix('.csv')} and {prefix.with_suffix('.md')}", flush=True)
+    summary = summarize(rows, variants, skipped, macs, rates)
+    print(f"\n{machine_line(facts)}\n\n{summary}\n\n{loads}", flush=True)
+    md = "\n".join([*header, "", summary, "", loads])
+    meta = {
+        "machine": facts,
+        "settings": asdict(s),
+        "variants": [asdict(v) for v in variants],
+        "skipped": skipped,
+        "run_step_macs": macs,
+        "gemm_macs_per_s": {"before": before, "after": after, "used": rates},
+        "load_start": load_start,
+        "load_end": load_end,
+        "command": sys.argv,
+    }
+    write_results(prefix, rows, md, meta)
+    print(f"wrote {prefix}.csv, .md and .json", flush=True)
     return 0
 
 

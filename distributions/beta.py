@@ -25,62 +25,46 @@ names this cause and the workaround ``--ad-backend torch``, whose float64 log-sp
 stays finite there. Concentrations that are NaN, infinite or not positive (for TFP: below
 1.18e-38, which TF treats as 0) raise :class:`InvalidConcentrationError` before any sampling,
 in the TFP bridge and the torch backend's CPU kernel (TFP's sampler never returns for inf).
+
+The error types and the constants shared with the samplers (``AD_BACKENDS``, ``FLOAT32_TINY``,
+``first_invalid_concentration``) live in :mod:`distributions.errors` and are re-exported here.
+The samplers :mod:`distributions.tfp_bridge` (TensorFlow) and :mod:`distributions.gamma_ad`
+(numba) are imported on the first Beta-AD sample of their backend; they do not import this
+module.
 """
 
 from __future__ import annotations
 
-import math
 from typing import Any
 
 import numpy as np
 import torch
 from torch.distributions import Beta, constraints
 
+from distributions.errors import (
+    AD_BACKENDS,
+    FLOAT32_TINY,
+    InvalidConcentrationError,
+    NonFiniteGradientError,
+    first_invalid_concentration,
+)
+
 SAMPLE_EPS = 1e-7
 """Beta samples are clipped to [SAMPLE_EPS, 1 - SAMPLE_EPS] (paper, Table 3)."""
 
-AD_BACKENDS = ("tfp", "torch")
-
-
-class NonFiniteGradientError(FloatingPointError):
-    """Raised when an implicit-reparameterization derivative is NaN or infinite.
-
-    ``alpha``, ``beta`` and ``z`` are the values at the first offending element and ``wrt``
-    names the offending derivative (``"alpha"`` or ``"beta"``; ``""`` when not known).
-    """
-
-    def __init__(
-        self,
-        message: str,
-        *,
-        alpha: float = math.nan,
-        beta: float = math.nan,
-        z: float = math.nan,
-        wrt: str = "",
-    ) -> None:
-        super().__init__(message)
-        self.alpha, self.beta, self.z, self.wrt = alpha, beta, z, wrt
-
-
-class InvalidConcentrationError(NonFiniteGradientError):
-    """A Beta-AD concentration is not a positive finite number: no draw or derivative exists.
-
-    Raised by the samplers before any work (TFP's gamma sampler never returns for an infinite
-    or NaN concentration). Unclipped heads (``--ablation no_clip``) can overflow exp(x) to
-    inf, and with ``non_concave`` underflow it to 0.
-    """
-
-
-FLOAT32_TINY = float(np.finfo(np.float32).tiny)
-"""Smallest normal float32 (1.18e-38): TF flushes smaller gamma draws and concentrations to 0."""
-
-
-def first_invalid_concentration(conc: np.ndarray, lowest: float) -> str:
-    """Name the first NaN, infinite or < ``lowest`` entry of ``conc`` (all alphas, then betas)."""
-    flat = conc.reshape(-1)
-    i = int(np.flatnonzero(~((flat >= lowest) & (flat < np.inf)))[0])
-    n = flat.shape[0] // 2
-    return f"{'alpha' if i < n else 'beta'}={float(flat[i]):.6g} (element {i % n})"
+__all__ = [  # the error types and shared constants live in distributions.errors
+    "AD_BACKENDS",
+    "FLOAT32_TINY",
+    "SAMPLE_EPS",
+    "BetaAD",
+    "BetaOMT",
+    "InvalidConcentrationError",
+    "NonFiniteGradientError",
+    "clamp_sample",
+    "explain_non_finite",
+    "first_invalid_concentration",
+    "zero_clamped_and_check",
+]
 
 
 def clamp_sample(z: torch.Tensor) -> torch.Tensor:

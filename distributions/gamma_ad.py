@@ -58,6 +58,8 @@ from typing import Any
 import numpy as np
 import torch
 
+from distributions.errors import InvalidConcentrationError, first_invalid_concentration
+
 IMPLS = ("auto", "numba", "torch")
 """``"auto"``: numba for CPU tensors when numba is importable, else the torch code."""
 
@@ -85,22 +87,14 @@ DUAL_H = 2.0**-200
 """Torch path: dual-number step; a + eps is carried as the complex a + i h (d/da = Im / h)."""
 
 
-try:  # numba ships with Tianshou; without it the torch code path is used everywhere
-    from numba.extending import register_jitable as _jitable
-except ImportError:  # pragma: no cover
-
-    def _jitable(fn: Any) -> Any:
-        return fn
-
-
-@_jitable
 def _dlog_one(a: float, lx: float) -> float:  # pragma: no cover - compiled by numba
     """d log x / da at (a, log x): Eigen's ``gamma_sample_der_alpha`` in float64.
 
     ``igamma_generic_impl`` picks the fraction iff x > 1 and x > a; ``igamma_series_impl`` and
     ``igammac_cf_impl`` are transcribed in SAMPLE_DERIVATIVE mode with their stopping rules
     and 500-iteration cap; the final factor x (and Eigen's ``main_igamma_term == 0`` cut-off)
-    are dropped to return d log x/da. Plain Python; numba compiles it into the loops below.
+    are dropped to return d log x/da. Plain Python; :func:`_numba_kernels` registers it with
+    numba (``register_jitable``), which then compiles it into the loops below.
     """
     machep = 1.1102230246251565e-16  # cephes_helper<double>::machep() = eps / 2
     big = 4503599627370496.0  # 1 / eps
@@ -231,13 +225,21 @@ _NUMBA: dict[str, Any] = {}
 
 
 def _numba_kernels() -> dict[str, Any] | None:
-    """The compiled loops, or ``None`` without numba (compiled on first use, cached on disk)."""
+    """The compiled loops, or ``None`` without numba.
+
+    numba is imported here, on the first use of the numba implementation (``impl="auto"`` or
+    ``"numba"`` with CPU tensors), not when this module is imported; the result, ``None``
+    included, is kept for the process. The loops are compiled lazily on their first call and
+    cached on disk (``cache=True``).
+    """
     if "kernels" not in _NUMBA:
-        try:
+        try:  # numba ships with Tianshou; without it the torch code path is used everywhere
             import numba
+            from numba.extending import register_jitable
         except ImportError:  # pragma: no cover
             _NUMBA["kernels"] = None
         else:
+            register_jitable(_dlog_one)  # callable from the loops' compiled code (same object)
             jit = numba.njit(cache=True, nogil=True)
             _NUMBA["kernels"] = {"dlog": jit(_dlog_loop), "beta": jit(_beta_loop)}
     return _NUMBA["kernels"]
@@ -422,8 +424,6 @@ def sample_log_gamma(alpha: torch.Tensor) -> torch.Tensor:
 
 def _invalid(conc: np.ndarray) -> Exception:
     """The error for a concentration that is not positive and finite (the numba loop's input)."""
-    from distributions.beta import InvalidConcentrationError, first_invalid_concentration
-
     return InvalidConcentrationError(
         f"no Gamma draw for the Beta-AD concentration {first_invalid_concentration(conc, 5e-324)}"
         ": concentrations must be positive and finite; unclipped heads (--ablation no_clip) "

@@ -55,7 +55,11 @@ from typing import Any
 import numpy as np
 import torch
 
-from distributions.beta import FLOAT32_TINY, InvalidConcentrationError, first_invalid_concentration
+from distributions.errors import (
+    FLOAT32_TINY,
+    InvalidConcentrationError,
+    first_invalid_concentration,
+)
 
 _STATE: dict[str, Any] = {}
 

@@ -1,9 +1,12 @@
 """Per-epoch checkpoints that survive SIGKILL.
 
-Layout inside a run directory::
+Layout: one ``checkpoint.pt`` per command, in the directory of its first run (a ``--seed`` run
+is a group of one), and each run's buffer in its own directory::
 
-    checkpoint.pt          networks, optimisers, alpha, RNG states, counters (atomic rename)
-    buffer/chunk_00042.pt  transitions added since the previous checkpoint (append-only)
+    seed_0/checkpoint.pt          networks, optimisers, alpha, RNG states, counters, every
+                                  run's bookkeeping (one atomic file: a kill leaves all runs
+                                  at the same step)
+    seed_k/buffer/chunk_00042.pt  run k's transitions added since the previous checkpoint
 
 The replay buffer (up to 10^6 transitions) is not rewritten each epoch: every checkpoint first
 writes, atomically, the chunk of transitions added since the previous one, then the checkpoint
@@ -24,18 +27,17 @@ import numpy as np
 import torch
 from tianshou.data import ReplayBuffer
 
-from harness.io import atomic_write
+from harness.io import CHECKPOINT, atomic_write
 
-CHECKPOINT = "checkpoint.pt"
 BUFFER_DIR = "buffer"
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
 
 
 class CheckpointError(RuntimeError):
     """A checkpoint is missing, unreadable or does not match the requested run."""
 
 
-def _torch_save_atomic(path: str, obj: Any, fault_hook: bool = False) -> None:
+def torch_save_atomic(path: str, obj: Any, fault_hook: bool = False) -> None:
     """``torch.save`` to ``path`` atomically; ``fault_hook`` enables the crash-test hook."""
 
     def write(fh: Any) -> None:
@@ -76,7 +78,7 @@ class BufferChunks:
         end = buffer._insertion_idx
         idx = (np.arange(end - new, end) % buffer.maxsize).astype(int)
         os.makedirs(os.path.join(self.run_dir, BUFFER_DIR), exist_ok=True)
-        _torch_save_atomic(_chunk_path(self.run_dir, self.n_chunks), buffer._meta[idx])
+        torch_save_atomic(_chunk_path(self.run_dir, self.n_chunks), buffer._meta[idx])
         self.n_chunks += 1
         self.saved_total = total_added
 
@@ -141,17 +143,16 @@ def remove_resume_state(run_dir: str) -> None:
         shutil.rmtree(buffer_dir)
 
 
-def save_checkpoint(run_dir: str, state: dict[str, Any]) -> None:
-    """Atomically write ``checkpoint.pt``."""
-    state = {**state, "format_version": FORMAT_VERSION}
-    _torch_save_atomic(os.path.join(run_dir, CHECKPOINT), state, fault_hook=True)
+def save(path: str, state: dict[str, Any]) -> None:
+    """Atomically write the checkpoint ``state`` to ``path`` (crash-test hook on)."""
+    torch_save_atomic(path, {**state, "format_version": FORMAT_VERSION}, fault_hook=True)
 
 
-def load_checkpoint(run_dir: str) -> dict[str, Any]:
-    """Read ``checkpoint.pt``; raises :class:`CheckpointError` if missing or unreadable."""
-    path = os.path.join(run_dir, CHECKPOINT)
+def load(path: str) -> dict[str, Any]:
+    """Read a checkpoint; :class:`CheckpointError` if missing, unreadable or of another
+    format."""
     if not os.path.exists(path):
-        raise CheckpointError(f"no checkpoint to resume in {run_dir}")
+        raise CheckpointError(f"no checkpoint to resume at {path}")
     try:
         state = torch.load(path, weights_only=False)
     except Exception as exc:  # noqa: BLE001 - any unpickling failure means unreadable
@@ -159,6 +160,17 @@ def load_checkpoint(run_dir: str) -> dict[str, Any]:
     if not isinstance(state, dict) or state.get("format_version") != FORMAT_VERSION:
         raise CheckpointError(f"checkpoint {path} has an unknown format")
     return state
+
+
+def close_buffer_episode(buffer: ReplayBuffer) -> None:
+    """The episode in flight at a kill is cut: mark its last transition truncated."""
+    if len(buffer) == 0:
+        return
+    last = (buffer._insertion_idx - 1) % buffer.maxsize
+    buffer.truncated[last] = True
+    buffer.done[last] = True
+    buffer._ep_return, buffer._ep_len = 0.0, 0
+    buffer._ep_start_idx = buffer._insertion_idx
 
 
 IDENTITY_KEYS = ("task", "dist", "ablation", "hidden_sizes", "seed", "log_prob_jacobian")

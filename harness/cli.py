@@ -5,8 +5,9 @@ from __future__ import annotations
 
 import argparse
 
-#: Exit code of every entry point on bad input.
-EXIT_USAGE = 2
+from harness.exits import EXIT_USAGE  # re-exported: ``harness.cli.EXIT_USAGE``
+
+__all__ = ["EXIT_USAGE", "OneLineParser"]
 
 
 class OneLineParser(argparse.ArgumentParser):

@@ -13,8 +13,6 @@ from dataclasses import asdict, dataclass, field
 from decimal import Decimal, InvalidOperation
 from typing import Any
 
-from distributions.beta import AD_BACKENDS
-from distributions.registry import FAMILIES
 from harness.cli import OneLineParser
 
 PAPER_TASKS = ("Ant-v4", "HalfCheetah-v4", "Hopper-v4", "Walker2d-v4")
@@ -90,8 +88,10 @@ class Config:
         return asdict(self)
 
 
-#: ``--precision`` values: the update's hidden layers in float32 or bfloat16.
-PRECISIONS = ("fp32", "bf16")
+#: ``--precision`` values: the update's hidden layers in float32 or bfloat16; ``auto`` picks
+#: bf16 where the hardware probe (:func:`harness.machine.resolve_precision`) says it pays.
+PRECISIONS = ("fp32", "bf16", "auto")
+PAPER_DISTS = ("beta_ad", "beta_omt", "normal", "tanh_normal")
 
 SEED_MAX = 2**31 - 2
 """Largest ``--seed``: EnvPool takes int32 seeds and the test envs get ``seed + 1``."""
@@ -130,23 +130,24 @@ def build_parser() -> argparse.ArgumentParser:
     )
     a = p.add_argument
     a("--task", default=d.task, help=f"MuJoCo task (paper: {', '.join(PAPER_TASKS)})")
-    a("--dist", default=d.dist, help=f"policy family: {', '.join(sorted(FAMILIES))}")
+    a("--dist", default=d.dist, help=f"policy family: {', '.join(PAPER_DISTS)} or a registered one")
     a("--seed", type=int, default=None, help=f"seeds torch, numpy, Python, envs and TF ({d.seed})")
     a(
         "--seeds",
         type=int,
         nargs="+",
         default=None,
-        help="train one run per seed in one process (grouped update); not with --seed",
+        help="train one run per seed in one process (one batched update); not with --seed",
     )
     a(
         "--group-noise",
         choices=("per_member", "shared"),
         default="per_member",
-        help="--seeds: per_member makes each run bitwise its single run; shared: one draw",
+        help="--seeds: per_member draws each run's noise from its own seed's stream; "
+        "shared: one draw for all runs",
     )
     a("--ablation", nargs="*", default=[], help="Beta ablations: no_clip non_concave softplus")
-    a("--ad-backend", default=d.ad_backend, help=f"Beta-AD gradients: {', '.join(AD_BACKENDS)}")
+    a("--ad-backend", default=d.ad_backend, help="Beta-AD gradients: tfp (the paper's), torch")
     a("--log-prob-jacobian", action="store_true", help="add log|da/dz| of a=2z-1 to log pi")
     a("--hidden-sizes", type=int, nargs="+", default=d.hidden_sizes, help="MLP widths")
     a("--actor-lr", type=float, default=d.actor_lr)
@@ -187,19 +188,21 @@ def build_parser() -> argparse.ArgumentParser:
     a(
         "--reference-update",
         action="store_true",
-        help="run Tianshou's own SAC.update (the default update computes the same bits faster)",
+        help="train with Tianshou's own SAC, Collector, ReplayBuffer and OffPolicyTrainer "
+        "(the oracle of the engine; one --seed)",
     )
     a(
         "--fused-adam",
         action="store_true",
-        help="fused Adam kernel: faster, agrees with Tianshou to ~1e-7 per step, not bitwise",
+        help="fused Adam kernel in the engine's update (last-bit rounding differs)",
     )
     a(
         "--precision",
         choices=PRECISIONS,
         default=d.precision,
         help="bf16: hidden layers of the update's passes in bfloat16 (fp32 master weights, "
-        "output layers, Q, losses, alpha and distributions); --seeds only",
+        "output layers, Q, losses, alpha and distributions), refused where the hardware has "
+        "no fast bf16; auto: bf16 where it pays, else fp32",
     )
     a(
         "--keep-buffer",
@@ -217,6 +220,9 @@ def _require(cond: bool, message: str) -> None:
 def validate(cfg: Config, members: int = 1) -> Config:
     """Check a config for impossible values (``members``: runs in the process, each with its
     own buffer and networks); raises :class:`UsageError`."""
+    from distributions.errors import AD_BACKENDS
+    from distributions.registry import FAMILIES
+
     _require(cfg.dist in FAMILIES, f"unknown dist {cfg.dist!r}; choose from {sorted(FAMILIES)}")
     allowed = FAMILIES[cfg.dist].ablations
     for opt in cfg.ablation:
@@ -264,7 +270,7 @@ def validate(cfg: Config, members: int = 1) -> Config:
     _require(0 <= cfg.seed <= SEED_MAX, f"--seed must be in [0, {SEED_MAX}], got {cfg.seed}")
     _require(
         not (cfg.reference_update and cfg.fused_adam),
-        "--fused-adam applies to the default update, not to --reference-update",
+        "--fused-adam applies to the engine's update, not to --reference-update",
     )
     _require(
         cfg.start_steps < cfg.total_steps,
@@ -364,18 +370,33 @@ def _check_device(device: str) -> None:
     )
 
 
+def resolve_device(device: str) -> Any:
+    """The ``torch.device`` of ``--device``: ``auto`` picks CUDA when available, else CPU."""
+    import torch
+
+    if device == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    return torch.device(device)
+
+
+def resolve_threads(threads: int) -> int:
+    """``--threads``: 0 means every core this process may use."""
+    return threads or len(os.sched_getaffinity(0))
+
+
 @dataclass
 class Command:
-    """A parsed command line: the run's config, and the group's seeds and noise with --seeds
-    (then ``config.seed`` is the first seed)."""
+    """A parsed command line: the first run's config, the seeds of its runs (one for
+    ``--seed``) and the group noise."""
 
     config: Config
-    seeds: list[int] | None = None
+    seeds: list[int] = field(default_factory=lambda: [0])
     group_noise: str = "per_member"
 
 
 def parse_command(argv: Sequence[str] | None = None) -> Command:
-    """Parse and validate the command line (``--seed N`` or ``--seeds N ...``)."""
+    """Parse and validate the command line (``--seed N`` or ``--seeds N ...``; a ``--seed`` run
+    is a group of one) and resolve ``--precision`` on this machine."""
     ns = vars(build_parser().parse_args(argv))
     seeds, noise = ns.pop("seeds"), ns.pop("group_noise")
     if seeds is not None:
@@ -383,17 +404,34 @@ def parse_command(argv: Sequence[str] | None = None) -> Command:
         _require(len(set(seeds)) == len(seeds), f"--seeds repeat: {seeds}")
         for seed in seeds:
             _require(0 <= seed <= SEED_MAX, f"--seeds must be in [0, {SEED_MAX}], got {seed}")
-        ns["seed"] = seeds[0]
-        _require(not ns["reference_update"], "--reference-update is for single runs, not --seeds")
+        _require(not ns["reference_update"], "--reference-update trains one --seed, not --seeds")
     else:
-        _require(
-            ns["precision"] == "fp32", "--precision bf16 needs --seeds (use --seeds N for one run)"
-        )
-        if ns["seed"] is None:
-            ns["seed"] = Config().seed
-    return Command(validate(Config(**ns), members=len(seeds or [0])), seeds, noise)
+        seeds = [Config().seed if ns["seed"] is None else ns["seed"]]
+    ns["seed"] = seeds[0]
+    _require(
+        not (ns["reference_update"] and ns["precision"] != "fp32"),
+        "--precision applies to the engine's update, not to --reference-update",
+    )
+    cfg = validate(Config(**ns), members=len(seeds))
+    cfg.precision = _resolve_precision(cfg)
+    return Command(cfg, seeds, noise)
+
+
+def _resolve_precision(cfg: Config) -> str:
+    """``--precision``: fp32 as given; bf16 only where the hardware probe says it pays
+    (else :class:`UsageError` naming the CPU and the measured ratio); auto picks."""
+    if cfg.precision == "fp32":
+        return "fp32"
+    from harness.machine import PrecisionError, resolve_precision
+
+    try:
+        device = resolve_device(cfg.device)
+        precision, _ = resolve_precision(cfg.precision, device, resolve_threads(cfg.threads))
+    except PrecisionError as exc:
+        raise UsageError(f"{exc}; use --precision fp32 or auto") from None
+    return precision
 
 
 def parse_config(argv: Sequence[str] | None = None) -> Config:
-    """The config of a single-run command line."""
+    """The config of a one-run command line."""
     return parse_command(argv).config

@@ -13,8 +13,8 @@ import tempfile
 from collections.abc import Callable, Iterable
 from typing import Any, BinaryIO
 
-#: The checkpoint of a group of runs (``--seeds``), kept in its first member's directory.
-GROUP_CHECKPOINT = "group_checkpoint.pt"
+#: The checkpoint of a command (its runs, a ``--seed`` run too), in its first run's directory.
+CHECKPOINT = "checkpoint.pt"
 
 PROGRESS_COLUMNS = (
     "env_step",

@@ -1,26 +1,33 @@
-"""Actor network and the Tianshou ``SACPolicy`` subclass that builds any registered family.
+"""Actor network, the Tianshou ``SACPolicy`` subclass that builds any registered family, and
+the Tianshou ``SAC`` of a config (:func:`build_algorithm`).
 
 Architecture (paper, Sec. 4.2 and Table 3): a 2x256 ReLU MLP trunk followed by two linear
 heads that output the family's raw parameters (log shifted concentrations for Beta; mean and
-log std for the Gaussians).
+log std for the Gaussians); twin ReLU MLP critics of the same widths on (s, a).
 """
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from typing import Any, cast
 
 import gymnasium as gym
 import torch
-from tianshou.algorithm.modelfree.sac import SACPolicy
-from tianshou.data import Batch
+from tianshou.algorithm import SAC
+from tianshou.algorithm.modelfree.sac import AutoAlpha, SACPolicy
+from tianshou.algorithm.optim import AdamOptimizerFactory
+from tianshou.data import Batch, Collector
 from tianshou.data.types import DistLogProbBatchProtocol, ObsBatchProtocol
 from tianshou.utils.net.common import Net
+from tianshou.utils.net.continuous import ContinuousCritic
 from torch import nn
 from torch.distributions import Distribution, Independent
 
 from distributions.normal import TanhNormal
-from distributions.registry import DistOptions, Family
+from distributions.registry import DistOptions, Family, get_family
+from harness.config import Config
+from harness.envs import EnvBundle
 
 
 class NonFiniteParameterError(FloatingPointError):
@@ -113,3 +120,61 @@ class FamilySACPolicy(SACPolicy):
         shown = Independent(base.base, 1) if isinstance(base, TanhNormal) else dist
         result = Batch(logits=(raw1, raw2), act=act, state=hidden, dist=shown, log_prob=log_prob)
         return cast(DistLogProbBatchProtocol, result)
+
+
+class NoGradCollector(Collector):
+    """Tianshou's ``Collector`` whose ``collect`` runs under ``torch.no_grad()``.
+
+    Tianshou collects with autograd on, so every environment step would build an actor graph
+    nobody differentiates (and Beta-AD would compute dz/dalpha, dz/dbeta for nothing). The
+    actions go to NumPy; samples and results are unchanged.
+    """
+
+    def collect(self, *args: Any, **kwargs: Any) -> Any:
+        with torch.no_grad():
+            return super().collect(*args, **kwargs)
+
+
+def _critic(obs_dim: int, act_dim: int, hidden: list[int], device: torch.device) -> Any:
+    net = Net(state_shape=obs_dim, action_shape=act_dim, hidden_sizes=hidden, concat=True)
+    return ContinuousCritic(preprocess_net=net).to(device)
+
+
+def build_algorithm(cfg: Config, envs: EnvBundle, device: torch.device) -> SAC:
+    """Tianshou's ``SAC`` with the config's family and Table 3's values: twin critics, Adam
+    (``--actor-lr``, ``--critic-lr``), tau, gamma, 1-step TD, fixed or automatic alpha.
+
+    The engine (:mod:`harness.engine`) stacks the weights of such objects and trains them with
+    :class:`harness.update.GroupedSAC`; ``--reference-update`` (:mod:`harness.reference`)
+    trains one with Tianshou's own ``update``; ``evaluate.py`` loads weights into one.
+    """
+    family = get_family(cfg.dist)
+    obs_dim = int(math.prod(envs.observation_space.shape))
+    act_dim = int(math.prod(envs.action_space.shape))
+    actor = DistributionActor(obs_dim, act_dim, cfg.hidden_sizes).to(device)
+    policy = FamilySACPolicy(
+        actor=actor,
+        family=family,
+        options=DistOptions(tuple(sorted(cfg.ablation)), cfg.ad_backend),
+        action_space=envs.action_space,
+        observation_space=envs.observation_space,
+        log_prob_jacobian=cfg.log_prob_jacobian,
+        check_finite=cfg.check_finite,
+    )
+    alpha: float | AutoAlpha = cfg.alpha
+    if cfg.auto_alpha:
+        target = -float(act_dim) if cfg.target_entropy is None else cfg.target_entropy
+        alpha = AutoAlpha(target, math.log(cfg.alpha), AdamOptimizerFactory(lr=cfg.alpha_lr))
+        alpha.to(device)
+    return SAC(
+        policy=policy,
+        policy_optim=AdamOptimizerFactory(lr=cfg.actor_lr),
+        critic=_critic(obs_dim, act_dim, cfg.hidden_sizes, device),
+        critic_optim=AdamOptimizerFactory(lr=cfg.critic_lr),
+        critic2=_critic(obs_dim, act_dim, cfg.hidden_sizes, device),
+        critic2_optim=AdamOptimizerFactory(lr=cfg.critic_lr),
+        tau=cfg.tau,
+        gamma=cfg.gamma,
+        alpha=alpha,
+        n_step_return_horizon=1,
+    )

@@ -23,6 +23,18 @@ TINY = [
 ]  # fmt: skip
 
 
+EPS32 = 2.0**-23
+"""float32's machine epsilon."""
+ULPS_PER_UPDATE = 64
+"""Relative float32 rounding one SAC update may add (``tests/test_update.py`` explains)."""
+
+
+def tolerance(n_updates: int) -> float:
+    """Relative (and absolute, for values near 0) float32 rounding allowed between the engine
+    and the reference path after ``n_updates`` updates: ``n * 64 * eps32`` (3.8e-4 at 50)."""
+    return n_updates * ULPS_PER_UPDATE * EPS32
+
+
 def run_cli(
     *args: str, timeout: float = 300, env: dict | None = None
 ) -> subprocess.CompletedProcess:
@@ -64,7 +76,7 @@ def random_replay(envs: Any, n: int = 1500) -> Any:
     from tianshou.data import Collector, ReplayBuffer
 
     from harness.config import Config
-    from harness.run import build_algorithm
+    from harness.policy import build_algorithm
     from harness.seeding import seed_everything
 
     seed_everything(0)

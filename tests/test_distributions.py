@@ -6,6 +6,12 @@ differences of scipy's regularised incomplete beta function, and closed-form mom
 
 from __future__ import annotations
 
+import ast
+import os
+import subprocess
+import sys
+from pathlib import Path
+
 import numpy as np
 import pytest
 import scipy.special as sp
@@ -256,3 +262,129 @@ def test_registry_entries_build_their_distributions() -> None:
             assert float(act.abs().max()) < 1.0
     with pytest.raises(KeyError, match="unknown dist"):
         get_family("gamma")
+
+
+ROOT = Path(__file__).resolve().parent.parent
+PACKAGE = "distributions"
+
+
+def _package_import_graph(pkg_dir: Path) -> dict[str, set[str]]:
+    """Intra-package imports of every module of ``pkg_dir``: module -> modules it imports.
+
+    Every ``import``/``from ... import`` statement counts, at any depth (function-level, lazy
+    imports included); relative imports are resolved. ``from distributions import x`` is an
+    edge to the submodule ``x`` when there is one, else to the package (its ``__init__``).
+    The implicit import of the parent package by a submodule import is not an edge.
+    """
+    modules = {
+        PACKAGE if f.stem == "__init__" else f"{PACKAGE}.{f.stem}": f
+        for f in sorted(pkg_dir.glob("*.py"))
+    }
+    graph: dict[str, set[str]] = {}
+    for name, path in modules.items():
+        edges: set[str] = set()
+        for node in ast.walk(ast.parse(path.read_text(), str(path))):
+            if isinstance(node, ast.Import):
+                targets = [alias.name for alias in node.names]
+            elif isinstance(node, ast.ImportFrom):
+                base = node.module or ""
+                if node.level:  # relative: resolve against the package
+                    base = f"{PACKAGE}.{base}" if base else PACKAGE
+                subs = [f"{base}.{alias.name}" for alias in node.names]
+                targets = [t for t in subs if t in modules] or [base]
+            else:
+                continue
+            edges.update(t for t in targets if t in modules and t != name)
+        graph[name] = edges
+    return graph
+
+
+def _find_cycle(graph: dict[str, set[str]]) -> list[str] | None:
+    """One cycle of ``graph`` as a path (first node repeated at the end), or ``None``."""
+    state: dict[str, int] = {}  # 1: on the current path, 2: done
+    path: list[str] = []
+
+    def visit(node: str) -> list[str] | None:
+        state[node] = 1
+        path.append(node)
+        for nxt in sorted(graph.get(node, ())):
+            if state.get(nxt) == 1:
+                return path[path.index(nxt) :] + [nxt]
+            if nxt not in state and (cycle := visit(nxt)):
+                return cycle
+        path.pop()
+        state[node] = 2
+        return None
+
+    for node in sorted(graph):
+        if node not in state and (cycle := visit(node)):
+            return cycle
+    return None
+
+
+def test_import_graph_finds_cycles() -> None:
+    """The checker itself: a lazy (function-level) import closing a loop is a cycle."""
+    assert _find_cycle({"a": {"b"}, "b": {"c"}, "c": set()}) is None
+    assert _find_cycle({"a": {"b"}, "b": {"c"}, "c": {"a"}}) == ["a", "b", "c", "a"]
+
+
+def test_distributions_import_graph_is_acyclic() -> None:
+    graph = _package_import_graph(ROOT / PACKAGE)
+    # The parser sees function-level imports: BetaAD imports its samplers lazily.
+    assert {f"{PACKAGE}.tfp_bridge", f"{PACKAGE}.gamma_ad"} <= graph[f"{PACKAGE}.beta"]
+    assert graph[f"{PACKAGE}.errors"] == set()
+    cycle = _find_cycle(graph)
+    assert cycle is None, "import cycle in distributions/: " + " -> ".join(cycle or [])
+
+
+def test_light_families_do_not_load_tensorflow_or_numba() -> None:
+    """Importing the package and registry, building and sampling the Beta-OMT and Gaussian
+    families (and importing the Beta-AD samplers' modules) loads no TF, TFP or numba."""
+    code = (
+        "import sys, torch\n"
+        "import distributions\n"
+        "from distributions.registry import FAMILIES, get_family, DistOptions\n"
+        "import distributions.gamma_ad, distributions.tfp_bridge, distributions.errors\n"
+        "raw = torch.zeros(4, 3, requires_grad=True)\n"
+        "for name in ('beta_omt', 'normal', 'tanh_normal'):\n"
+        "    fam = get_family(name)\n"
+        "    d = fam.make(raw, raw, DistOptions())\n"
+        "    s = d.rsample()\n"
+        "    d.log_prob(s).sum().backward()\n"
+        "    d.sample()\n"
+        "heavy = ('tensorflow', 'tensorflow_probability', 'numba')\n"
+        "bad = sorted(m for m in sys.modules if m.split('.')[0] in heavy)\n"
+        "assert not bad, bad\n"
+        "print('ok')\n"
+    )
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    out = subprocess.run(
+        [sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, env=env
+    )
+    assert out.returncode == 0 and "ok" in out.stdout, out.stderr[-2000:]
+
+
+def test_beta_ad_torch_backend_falls_back_without_numba() -> None:
+    """numba is imported on first use only; where it cannot be, ``impl="auto"`` runs the torch
+    code and ``impl="numba"`` says why it cannot run."""
+    code = (
+        "import sys, torch\n"
+        "sys.modules['numba'] = None  # any `import numba` now raises ImportError\n"
+        "from distributions import BetaAD, gamma_ad\n"
+        "a = torch.full((4, 3), 2.0, requires_grad=True)\n"
+        "BetaAD(a, a, backend='torch').rsample().sum().backward()\n"
+        "assert torch.isfinite(a.grad).all()\n"
+        "assert gamma_ad._resolve('auto', torch.device('cpu')) == 'torch'\n"
+        "try:\n"
+        "    gamma_ad.sample_beta_with_grads(a, a, True, impl='numba')\n"
+        "except RuntimeError as exc:\n"
+        "    assert 'needs numba' in str(exc), exc\n"
+        "else:\n"
+        "    raise AssertionError('impl=numba ran without numba')\n"
+        "print('ok')\n"
+    )
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    out = subprocess.run(
+        [sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, env=env
+    )
+    assert out.returncode == 0 and "ok" in out.stdout, out.stderr[-2000:]

@@ -451,7 +451,33 @@ def test_missing_or_empty_root_does_not_crash(tmp_path: Path) -> None:
     assert "Fig. 1: no runs of beta_ad/beta_omt/normal/tanh_normal: skipped" in messages
     md = (tmp_path / "empty" / "figures" / "table2.md").read_text()
     assert "5068 ± 940" in md and "—" in md  # paper numbers still shown
-    assert plot.main(["--root", str(tmp_path / "nope2"), "--bootstrap-reps", "10"]) == 0
+    assert plot.main(["--root", str(tmp_path / "empty"), "--no-aggregate"]) == 0
+
+
+@pytest.mark.parametrize("kind", ["missing", "file"])
+def test_cli_root_not_a_directory_exits_2_with_one_line(tmp_path: Path, kind: str) -> None:
+    """A ``--root`` that does not exist (or is a file) is bad input: exit 2, one stderr line,
+    nothing written (the data problems of an existing root stay warnings with exit 0)."""
+    root = tmp_path / "nope"
+    if kind == "file":
+        root.write_text("not a run tree\n")
+    proc = subprocess.run(
+        [sys.executable, str(REPO / "plot.py"), "--root", str(root), "--no-aggregate"],
+        check=False,
+        capture_output=True,
+        text=True,
+        timeout=120,
+        cwd=tmp_path,
+    )
+    assert proc.returncode == 2, (proc.returncode, proc.stderr)
+    lines = proc.stderr.splitlines()
+    assert len(lines) == 1 and lines[0].startswith("plot.py: error: --root "), proc.stderr
+    assert str(root) in lines[0]
+    assert ("not a directory" if kind == "file" else "no such directory") in lines[0]
+    assert not (root / "figures").exists() and sorted(tmp_path.iterdir()) == (
+        [root] if kind == "file" else []
+    )
+    assert plot.main(["--root", str(root), "--bootstrap-reps", "10"]) == 2
 
 
 def test_group_title_names_the_paper_ablation_or_other_variants() -> None:

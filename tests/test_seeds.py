@@ -93,8 +93,9 @@ def test_refill_after_resume_samples_from_pi(tmp_path: Path) -> None:
     """With ``--no-checkpoint-buffer`` the refilled transitions are draws from pi, not the
     deterministic evaluation action (the policy's mean) that it takes outside a training step.
     """
-    from harness.config import parse_config
     from harness.run import Run, prepare_run_dir
+
+    from harness.config import parse_config
 
     args = [*LONG, "--no-checkpoint-buffer", "--logdir", str(tmp_path)]
     env = {**os.environ, "TF_CPP_MIN_LOG_LEVEL": "3", FAULT_ENV: "3"}

@@ -1,67 +1,56 @@
-"""Grouped runs: K independent SAC runs of one (task, variant) as one computation.
+"""The SAC update: K independent SAC runs of one (task, variant) as one computation.
 
-:class:`GroupedSAC` holds the weights of K harness algorithms stacked along a leading member
-axis -- every ``nn.Linear`` of the actor (trunk and both heads), of the twin critics and of
-their Polyak targets as a weight ``[K, in, out]`` (the transpose of ``nn.Linear``'s
-``[out, in]``) and a bias ``[K, 1, out]`` -- and applies them with ``torch.baddbmm`` to inputs
-``[K, B, in]``. One :meth:`GroupedSAC.update` is one gradient step of every member, computing
-per member exactly what :meth:`harness.fast_sac.FastSAC.update` computes (which is Tianshou's
-``SAC.update``):
+:class:`GroupedSAC` holds the weights of K harness algorithms (Tianshou ``SAC`` objects built by
+:func:`harness.policy.build_algorithm`) stacked along a leading member axis -- every
+``nn.Linear`` of the actor (trunk and both heads), of the twin critics and of their Polyak
+targets as a weight ``[K, in, out]`` (the transpose of ``nn.Linear``'s ``[out, in]``) and a bias
+``[K, 1, out]`` -- and applies them with ``torch.baddbmm`` to inputs ``[K, B, in]``. One
+:meth:`GroupedSAC.update` is one gradient step of every member, computing per member what
+Tianshou's ``SAC.update`` computes (paper, Sec. 2, Eqs. 1-3; Table 3):
 
 * target: a' ~ pi(.|s') from the family's distribution on ``[K, B, A]`` (the lines of
   :meth:`harness.policy.FamilySACPolicy.forward`, through the same family functions),
-  ``min_i Q'_i(s', a') - alpha log pi(a'|s')``, and the 1-step return with Tianshou's float64
-  arithmetic (``FastSAC._one_step_returns``);
-* critic losses: mean over the mini-batch per member; the sum over members is back-propagated
-  once. Member k's loss depends only on member k's slices, so d(sum)/d(slice k) is exactly
-  member k's own gradient (no 1/K);
-* actor loss with detached critic weights (as ``FastSAC._sac_step``), fixed or per-member
-  automatic alpha (``log_alpha`` of shape ``[K]``, its own Adam: Tianshou's ``AutoAlpha``);
+  ``min_i Q'_i(s', a') - alpha log pi(a'|s')``, and the 1-step return
+  ``r + gamma (1 - terminated) target`` with Tianshou's float64 arithmetic;
+* critic losses: mean squared TD error over the mini-batch per member; the sum over members
+  and critics is back-propagated once. Member k's loss depends only on member k's slices, so
+  d(sum)/d(slice k) is member k's own gradient (no 1/K);
+* actor loss ``alpha log pi - min_i Q_i`` with detached critic weights (Tianshou computes the
+  critics' weight gradients there and discards them), fixed or per-member automatic alpha
+  (``log_alpha`` of shape ``[K]``, its own Adam: Tianshou's ``AutoAlpha``);
 * Adam: one ``torch.optim.Adam`` over the stacked tensors with the members' hyperparameters
-  and kernel (Tianshou's default: single-tensor on the CPU). Adam is element-wise, so it is K
-  independent Adams; the step counter is shared (all members step together);
-* Polyak: ``tgt <- tau * src + (1 - tau) * tgt`` with Tianshou's rounding (three ``_foreach``
-  calls, as ``FastSAC._update_lagged_network_weights``).
+  and kernel. Adam is element-wise, so it is K independent Adams; the step counter is shared
+  (all members step together);
+* Polyak: ``tgt <- tau * src + (1 - tau) * tgt`` with Tianshou's rounding (three
+  ``_foreach`` calls).
 
-Exactness (``tests/test_grouped.py``): on this CPU ``baddbmm`` of ``[1, B, in] x [1, in, out]``
-is bitwise ``F.linear`` (same MKL sgemm), so a group of K = 1 is bitwise FastSAC. For K > 1,
-``baddbmm`` of a one-column product (the critics' last layer, ``[K, B, h] x [K, h, 1]``) takes
-another kernel and differs in the last bits; those layers therefore run as K ``addmm`` calls
-(``exact_narrow_layers=True``, the default), which makes every member's arithmetic
-independent of K.
+Exactness. The arithmetic is Tianshou's, op for op, but a batched product is not the kernel
+``F.linear`` calls, and which kernels run depends on the CPU (MKL/oneDNN dispatch on AVX2,
+AVX-512, AMX). Results therefore equal Tianshou's ``SAC.update`` (``--reference-update``) to
+float32 rounding, not bit for bit, and a member of a K-group equals its group of one to
+rounding. Two runs of one command on one machine are bitwise equal (``tests/test_engine.py``).
 
-Randomness. ``noise="shared"`` (default): the policy noise of all members is one draw from
-torch's global generator (one ``rsample`` on ``[K, B, A]``). A member of a group is then *not*
-bit-identical to the single run of the same seed (which draws ``[B, A]`` from its own stream),
-but statistically the same run. Gaussian noise is a fixed number of normals per element, so
-the other members' noise does not depend on member k's values. Torch's Beta sampler is a
-rejection sampler: how much of the stream it consumes depends on the concentrations, so a
-change of one member shifts the draws of the members after it in the same draw and of every
-member in later draws (each draw is still an exact sample of its own distribution: the stream
-after a stopping time is again i.i.d.). ``noise="per_member"``: member k samples with its own
-``torch.Generator`` (the global generator's state is swapped in for its draws, so every
-sampler, TFP's seeds included, uses it); the distribution calls then run once per member (a
-loop over K), and member k's results are bitwise those of a K = 1 group with the same
-generator state, whatever the other members do.
+Randomness. ``noise="per_member"`` (the default of :mod:`harness.engine`): member k samples
+with its own ``torch.Generator`` (the global generator's state is swapped in for its draws, so
+every sampler, TFP's seeds included, uses it); the distribution calls run once per member (a
+loop over K), so member k's draws do not depend on the other members. ``noise="shared"``: one
+draw from torch's global generator for all members (one ``rsample`` on ``[K, B, A]``).
+Gaussian noise is a fixed number of normals per element, so the other members' noise does
+not depend on member k's values; torch's Beta sampler is a rejection sampler whose use of the
+stream depends on the concentrations, so a change of one member shifts the draws of the
+others (each draw is still an exact sample of its own distribution).
 
-Divergence. Every update checks each member as the single run does (distribution parameters
-at s' and s, critic and actor losses and the per-tensor gradient sums of
-``harness.run.install_gradient_checks``, the alpha loss). A member that fails a check is
-*frozen*: from that point of the update on, each optimiser step and the Polyak update restore
-its slices (parameters and Adam moments) afterwards, so its state is the one the single run
-would stop in (steps before the failing check applied, none after); it stays frozen for all
-later updates (``active`` mask; freezing is permanent, as the shared Adam step count moves
-on) and its values cannot reach the other members (every op is per member). Non-finite
-distribution parameters of a failing member are replaced by those of raw outputs 0 before
-sampling (torch's and Beta-AD's samplers must not see NaN). Not covered: Beta-AD's
-derivative check inside the sampler (``NonFiniteGradientError``, only reachable with
-``--ablation non_concave`` and the TFP backend) raises for the whole group.
+Divergence. Every update checks each member (distribution parameters at s' and s, critic and
+actor losses, per-member gradient sums, the alpha loss, and Beta-AD's derivative check inside
+the sampler). A member that fails a check is *frozen*: from that point of the update on,
+each optimiser step and the Polyak update restore its slices (parameters and Adam moments)
+afterwards, so its state is the one a single run would stop in; it stays frozen for all later
+updates (``active`` mask) and its values cannot reach the other members (every op is per
+member). Non-finite distribution parameters of a failing member are replaced by those of raw
+outputs 0 before sampling (torch's and Beta-AD's samplers must not see NaN).
 
 Precision. ``precision="bf16"`` (``--precision bf16``) runs the hidden layers of the update's
 passes in bfloat16 (:func:`stacked_mlp`); everything the losses are made of stays float32.
-
-:mod:`harness.group_run` drives it: per-member environments, replay buffers, evaluation,
-outputs and checkpoints.
 """
 
 from __future__ import annotations
@@ -75,13 +64,14 @@ import numpy as np
 import torch
 from tianshou.algorithm import SAC
 from tianshou.algorithm.modelfree.sac import AutoAlpha
-from tianshou.data import ReplayBuffer
+from tianshou.data import Batch, ReplayBuffer
 from tianshou.utils.net.common import MLP, Net
+from tianshou.utils.net.continuous import ContinuousCritic
 from torch import nn
 from torch.distributions import Distribution, Independent
 
+from distributions import NonFiniteGradientError
 from distributions.registry import DistOptions, Family
-from harness.fast_sac import FastSAC, critic_layers
 from harness.policy import DistributionActor, FamilySACPolicy
 
 Noise = Literal["shared", "per_member"]
@@ -164,10 +154,23 @@ def actor_layers(actor: nn.Module) -> tuple[Layers, nn.Linear, nn.Linear]:
     return _relu_layers(list(net.model.model)), actor.head1, actor.head2
 
 
-def _critic_layers(critic: nn.Module) -> Layers:
-    layers = critic_layers(critic)
-    if layers is None:
+def critic_layers(critic: nn.Module) -> Layers:
+    """The layers of a Tianshou ``ContinuousCritic(Net(..., concat=True))`` with ReLUs, such
+    that applying them to ``cat([obs, act])`` is ``critic(obs, act)``; ``ValueError`` else."""
+    net = getattr(critic, "preprocess", None)
+    plain = (
+        type(critic) is ContinuousCritic
+        and not critic.apply_preprocess_net_to_obs_only
+        and type(net) is Net
+        and not (net.use_dueling or net.softmax or net.num_atoms != 1)
+        and type(net.model) is MLP
+        and type(critic.last) is MLP
+    )
+    if not plain:
         raise ValueError("grouped runs need Tianshou ContinuousCritic(Net(concat=True)) critics")
+    layers = _relu_layers([*net.model.model, *critic.last.model])
+    if layers[-1][1] or layers[-1][0].out_features != 1:
+        raise ValueError("a critic must end in one linear output")
     return layers
 
 
@@ -253,18 +256,8 @@ def _check_wrappers(algo: SAC) -> None:
 # ------------------------------------------------------------------------------ math
 
 
-def stacked_linear(
-    x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor, exact: bool
-) -> torch.Tensor:
-    """``x @ weight + bias`` per member: ``[K, B, in] x [K, in, out] + [K, 1, out]``.
-
-    ``exact``: one-output layers with K > 1 run as K ``addmm`` calls, which are bitwise
-    ``F.linear`` (a batched one-column ``baddbmm`` is not, see the module docstring).
-    """
-    if exact and weight.shape[0] > 1 and weight.shape[-1] == 1:
-        # unbind, not x[k]: its backward is one stack, not K full-size zero tensors
-        parts = zip(bias.unbind(0), x.unbind(0), weight.unbind(0))
-        return torch.stack([torch.addmm(b, xk, w) for b, xk, w in parts])
+def stacked_linear(x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor) -> torch.Tensor:
+    """``x @ weight + bias`` per member: ``[K, B, in] x [K, in, out] + [K, 1, out]``."""
     return torch.baddbmm(bias, x, weight)
 
 
@@ -272,7 +265,6 @@ def stacked_mlp(
     x: torch.Tensor,
     params: Sequence[torch.Tensor],
     relus: Sequence[bool],
-    exact: bool,
     hidden_dtype: torch.dtype | None = None,
     last_hidden: bool = False,
 ) -> torch.Tensor:
@@ -289,8 +281,8 @@ def stacked_mlp(
         if hidden_dtype is not None and (i < n - 1 or last_hidden):
             x = torch.baddbmm(b.to(hidden_dtype), x.to(hidden_dtype), w.to(hidden_dtype))
         else:
-            x = stacked_linear(x.float(), w, b, exact)
-        if relu:  # in place on the fresh output, as harness.fast_sac.mlp_forward
+            x = stacked_linear(x.float(), w, b)
+        if relu:  # in place on the fresh output: same values, one tensor fewer
             x = torch.relu_(x)
     return x.float()
 
@@ -341,6 +333,11 @@ def finite_parameters(dist: Distribution) -> torch.Tensor:
     return ok
 
 
+def _neutral(raw: torch.Tensor, ok: torch.Tensor) -> torch.Tensor:
+    """``raw`` with the rows of members not ``ok`` replaced by zeros."""
+    return torch.where(ok.view(-1, 1, 1), raw, torch.zeros_like(raw))
+
+
 def per_member_sum(tensors: Sequence[torch.Tensor]) -> torch.Tensor:
     """Sum of every tensor's sum per member (the harness's gradient check, per member)."""
     return torch.stack([t.reshape(t.shape[0], -1).sum(1) for t in tensors]).sum(0)
@@ -355,9 +352,13 @@ def default_generator(device: torch.device) -> torch.Generator:
 
 
 @contextmanager
-def drawing_from(generator: torch.Generator, device: torch.device) -> Iterator[None]:
+def drawing_from(generator: torch.Generator | None, device: torch.device) -> Iterator[None]:
     """Let the global generator of ``device`` draw from ``generator``'s stream, then advance
-    ``generator`` by what was drawn and put the global stream back."""
+    ``generator`` by what was drawn and put the global stream back (``None``: draw from the
+    global stream itself)."""
+    if generator is None:
+        yield
+        return
     default = default_generator(device)
     saved = default.get_state()
     default.set_state(generator.get_state())
@@ -374,7 +375,7 @@ def drawing_from(generator: torch.Generator, device: torch.device) -> Iterator[N
 class GroupedSAC(nn.Module):
     """K SAC runs of one variant with stacked weights (see the module docstring).
 
-    Build it with :meth:`from_algorithms` from K harness algorithms (``build_algorithm`` after
+    Build it from K harness algorithms (``build_algorithm`` after
     ``seed_everything(seed_k)``), so member k starts from run k's weights (and Adam state, if
     the algorithms have trained). Tensors, all leading axis K:
 
@@ -384,7 +385,7 @@ class GroupedSAC(nn.Module):
 
     :param noise: ``"shared"`` (one draw for all members) or ``"per_member"`` (each member
         samples from ``generators[k]``; see the module docstring).
-    :param exact_narrow_layers: see :func:`stacked_linear`.
+    :param fused_adam: the actor's and critics' Adam in torch's fused kernel.
     :param precision: ``"fp32"``, or ``"bf16"``: the hidden layers of every forward and
         backward pass of :meth:`update` in bfloat16 (:func:`stacked_mlp`); parameters, Adam,
         the actor heads, the critics' output layers, Q-values, targets, losses, alpha and the
@@ -396,8 +397,8 @@ class GroupedSAC(nn.Module):
         algos: Sequence[SAC],
         noise: Noise = "shared",
         generators: Sequence[torch.Generator] | None = None,
-        exact_narrow_layers: bool = True,
         precision: str = "fp32",
+        fused_adam: bool = False,
     ) -> None:
         super().__init__()
         if precision not in PRECISION_DTYPES:
@@ -408,27 +409,19 @@ class GroupedSAC(nn.Module):
             raise ValueError("a group needs at least one member")
         self.k = len(algos)
         self.spec = self._check_members(algos)
-        self.exact = exact_narrow_layers
-        if precision not in PRECISION_DTYPES:
-            raise ValueError(
-                f"unknown precision {precision!r}; choose from {list(PRECISION_DTYPES)}"
-            )
         self.precision = precision
         self.hidden_dtype: torch.dtype | None = None  # float32 everywhere outside update()
         self.tau, self.gamma = algos[0].tau, algos[0].gamma
         self.check_finite = self.spec.check_finite
         self._stack_networks(algos)
         self._stack_alpha(algos)
-        self._make_optimizers(algos)
+        self._make_optimizers(algos, fused_adam)
         self._load_optimizer_states(algos)
         self.set_noise(noise, generators)
+        self.failures: dict[int, str] = {}
+        """Member -> the first sampler error that failed it (read and cleared by the engine)."""
         device = self.actor[0].device
         self.register_buffer("active", torch.ones(self.k, dtype=torch.bool, device=device))
-
-    @classmethod
-    def from_algorithms(cls, algos: Sequence[SAC], **kwargs: Any) -> GroupedSAC:
-        """The group of ``algos`` (parameters and, when they have one, Adam states copied)."""
-        return cls(algos, **kwargs)
 
     # -- construction -------------------------------------------------------------------
     def _check_members(self, algos: Sequence[SAC]) -> PolicySpec:
@@ -454,10 +447,10 @@ class GroupedSAC(nn.Module):
         trunk_layers = [[*trunk, (h1, False), (h2, False)] for trunk, h1, h2 in actors]
         self.trunk_relus = [relu for _, relu in actors[0][0]]
         critics = {
-            "critic1": [_critic_layers(a.critic) for a in algos],
-            "critic2": [_critic_layers(a.critic2) for a in algos],
-            "critic1_target": [_critic_layers(_targets(a)[0]) for a in algos],
-            "critic2_target": [_critic_layers(_targets(a)[1]) for a in algos],
+            "critic1": [critic_layers(a.critic) for a in algos],
+            "critic2": [critic_layers(a.critic2) for a in algos],
+            "critic1_target": [critic_layers(_targets(a)[0]) for a in algos],
+            "critic2_target": [critic_layers(_targets(a)[1]) for a in algos],
         }
         for name, layers in critics.items():
             _same([[tuple(lin.weight.shape) for lin, _ in ls] for ls in layers], name)
@@ -488,11 +481,14 @@ class GroupedSAC(nn.Module):
             self.register_buffer("fixed_alpha", torch.tensor(values, device=device))
             self.fixed_alpha64 = torch.tensor(values, dtype=torch.float64)  # stats, as Tianshou
 
-    def _make_optimizers(self, algos: Sequence[SAC]) -> None:
+    def _make_optimizers(self, algos: Sequence[SAC], fused: bool) -> None:
         actor_kw = _adam_kwargs([a.policy_optim._optim for a in algos], "actor")
         critic_optims = [a.critic_optim._optim for a in algos]
         critic_optims += [a.critic2_optim._optim for a in algos]
         critic_kw = _adam_kwargs(critic_optims, "critic")
+        if fused:  # --fused-adam: one fused kernel per tensor (last-bit rounding differs)
+            for kw in (actor_kw, critic_kw):
+                kw.update(fused=True, foreach=None)
         self.actor_optim = torch.optim.Adam(list(self.actor), **actor_kw)
         self.critic_params = [*self.critic1, *self.critic2]
         self.critic_optim = torch.optim.Adam(self.critic_params, **critic_kw)
@@ -506,8 +502,8 @@ class GroupedSAC(nn.Module):
         trunk, h1, h2 = actor_layers(algo.policy.actor)
         sources = [
             (self.actor_optim, self.actor, [*trunk, (h1, False), (h2, False)], algo.policy_optim),
-            (self.critic_optim, self.critic1, _critic_layers(algo.critic), algo.critic_optim),
-            (self.critic_optim, self.critic2, _critic_layers(algo.critic2), algo.critic2_optim),
+            (self.critic_optim, self.critic1, critic_layers(algo.critic), algo.critic_optim),
+            (self.critic_optim, self.critic2, critic_layers(algo.critic2), algo.critic2_optim),
         ]
         links: list[OptimLink] = []
         for group_optim, stacked, layers, wrapper in sources:
@@ -597,11 +593,9 @@ class GroupedSAC(nn.Module):
         params = list(self.actor)
         n = len(self.trunk_relus)
         trunk = params[: 2 * n]
-        features = stacked_mlp(
-            obs.flatten(2), trunk, self.trunk_relus, self.exact, self.hidden_dtype, True
-        )
-        raw1 = stacked_linear(features, params[2 * n], params[2 * n + 1], self.exact)
-        raw2 = stacked_linear(features, params[2 * n + 2], params[2 * n + 3], self.exact)
+        features = stacked_mlp(obs.flatten(2), trunk, self.trunk_relus, self.hidden_dtype, True)
+        raw1 = stacked_linear(features, params[2 * n], params[2 * n + 1])
+        raw2 = stacked_linear(features, params[2 * n + 2], params[2 * n + 3])
         return raw1, raw2
 
     def q_values(
@@ -615,38 +609,56 @@ class GroupedSAC(nn.Module):
         out = []
         for net in nets:
             params = [p.detach() for p in net] if detach else list(net)
-            out.append(stacked_mlp(x, params, self.critic_relus, self.exact, self.hidden_dtype))
+            out.append(stacked_mlp(x, params, self.critic_relus, self.hidden_dtype))
         return out[0], out[1]
 
     def sample(
         self, raw1: torch.Tensor, raw2: torch.Tensor, check: bool
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """a ~ pi, log pi(a) ``[K, B, 1]`` and the per-member finite-parameter mask ``[K]``.
+        """a ~ pi, log pi(a) ``[K, B, 1]`` and the per-member mask ``[K]`` of members whose
+        distribution parameters were finite and whose sampler raised no
+        :class:`NonFiniteGradientError` (Beta-AD's derivative check).
 
-        Members with non-finite parameters sample from raw outputs 0 instead (their values
-        are discarded: such a member is frozen).
+        A member that fails samples from raw outputs 0 instead (its values are discarded:
+        such a member is frozen).
         """
         spec = self.spec
-        base = spec.distribution(raw1, raw2)
         ok = torch.ones(self.k, dtype=torch.bool, device=raw1.device)
         if check:
-            ok = finite_parameters(base)
+            ok = finite_parameters(spec.distribution(raw1, raw2))
             if not bool(ok.all()):
-                keep = ok.view(-1, 1, 1)
-                raw1 = torch.where(keep, raw1, torch.zeros_like(raw1))
-                raw2 = torch.where(keep, raw2, torch.zeros_like(raw2))
-                base = spec.distribution(raw1, raw2)
+                raw1, raw2 = _neutral(raw1, ok), _neutral(raw2, ok)
         if self.noise == "shared":
-            act, log_prob = sample_actions(spec, base)
-            return act, log_prob, ok
+            try:
+                act, log_prob = sample_actions(spec, spec.distribution(raw1, raw2))
+                return act, log_prob, ok
+            except NonFiniteGradientError:
+                pass  # find the failing members one by one (global stream)
         acts, log_probs = [], []
-        assert self.generators is not None
-        for generator, r1, r2 in zip(self.generators, raw1.unbind(0), raw2.unbind(0)):
-            with drawing_from(generator, raw1.device):
-                act, log_prob = sample_actions(spec, spec.distribution(r1, r2))
+        for k, (r1, r2) in enumerate(zip(raw1.unbind(0), raw2.unbind(0))):
+            generator = self.generators[k] if self.noise == "per_member" else None
+            act, log_prob, fine = self._sample_member(k, r1, r2, generator)
             acts.append(act)
             log_probs.append(log_prob)
+            if not fine:
+                ok = ok.clone()
+                ok[k] = False
         return torch.stack(acts), torch.stack(log_probs), ok
+
+    def _sample_member(
+        self, k: int, raw1: torch.Tensor, raw2: torch.Tensor, generator: torch.Generator | None
+    ) -> tuple[torch.Tensor, torch.Tensor, bool]:
+        """Member ``k``'s ``sample_actions`` (from ``generator``'s stream when given) and
+        whether its sampler succeeded; a failure is kept in :attr:`failures` and samples from
+        raw outputs 0 instead."""
+        spec = self.spec
+        with drawing_from(generator, raw1.device):
+            try:
+                return (*sample_actions(spec, spec.distribution(raw1, raw2)), True)
+            except NonFiniteGradientError as exc:
+                self.failures.setdefault(k, f"{type(exc).__name__}: {exc}")
+                zero1, zero2 = torch.zeros_like(raw1), torch.zeros_like(raw2)
+                return (*sample_actions(spec, spec.distribution(zero1, zero2)), False)
 
     @torch.no_grad()
     def act(self, obs: torch.Tensor, deterministic: bool) -> torch.Tensor:
@@ -669,7 +681,7 @@ class GroupedSAC(nn.Module):
     def one_step_returns(
         self, target: torch.Tensor, rew: torch.Tensor, terminated: torch.Tensor
     ) -> torch.Tensor:
-        """``FastSAC._one_step_returns`` per member: float64 ``q * gamma + r``, as float32
+        """Tianshou's 1-step return per member: float64 ``q * gamma + r``, as float32
         ``[K, B]``."""
         alive = ~terminated.to(device=target.device, dtype=torch.bool)
         q = target.reshape(self.k, -1)
@@ -677,7 +689,7 @@ class GroupedSAC(nn.Module):
         return ((q * alive).double() * self.gamma + rew64).to(torch.float32)
 
     def update(self, batch: GroupBatch) -> GroupedStats:
-        """One SAC gradient step of every active member (``FastSAC.update`` per member; with
+        """One SAC gradient step of every active member (Tianshou's ``SAC.update`` per member; with
         ``precision="bf16"`` its hidden layers in bfloat16)."""
         self.hidden_dtype = PRECISION_DTYPES[self.precision]
         try:
@@ -768,7 +780,7 @@ class GroupedSAC(nn.Module):
 
     @torch.no_grad()
     def _polyak(self) -> None:
-        """tgt <- tau * src + (1 - tau) * tgt, Tianshou's rounding (FastSAC's three calls)."""
+        """tgt <- tau * src + (1 - tau) * tgt, Tianshou's rounding (three foreach calls)."""
         targets = [*self.critic1_target, *self.critic2_target]
         scaled = torch._foreach_mul(self.critic_params, self.tau)
         torch._foreach_mul_(targets, 1 - self.tau)
@@ -815,17 +827,24 @@ class GroupedSAC(nn.Module):
 # ------------------------------------------------------------------------------ data
 
 
+def _obs_next(buffer: ReplayBuffer, indices: np.ndarray) -> Any:
+    """s' of the transitions ``indices`` (stored, or the next transition's obs)."""
+    if buffer._save_obs_next:
+        return buffer.get(indices, "obs_next", Batch())
+    return buffer.get(buffer.next(indices), "obs", Batch())
+
+
 def gather_batch(
     buffers: Sequence[ReplayBuffer], indices: Sequence[np.ndarray], device: torch.device
 ) -> GroupBatch:
     """Member k's mini-batch ``indices[k]`` of ``buffers[k]`` as a :class:`GroupBatch`
-    (the arrays ``FastSAC.update`` reads, with its dtypes)."""
+    (the arrays Tianshou's ``SAC.update`` reads, with its dtypes)."""
 
     def stack(key: str, dtype: torch.dtype) -> torch.Tensor:
         arrays = [buf.get(idx, key) for buf, idx in zip(buffers, indices)]
         return torch.as_tensor(np.stack(arrays), device=device, dtype=dtype)
 
-    obs_next = np.stack([FastSAC._gather_obs_next(buf, idx) for buf, idx in zip(buffers, indices)])
+    obs_next = np.stack([_obs_next(buf, idx) for buf, idx in zip(buffers, indices)])
     rew = np.stack([buf.rew[idx] for buf, idx in zip(buffers, indices)])
     term = np.stack([buf.terminated[idx] for buf, idx in zip(buffers, indices)])
     return GroupBatch(

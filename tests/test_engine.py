@@ -1,11 +1,13 @@
-"""The grouped-runs driver (``harness.group_run``): K seeds in one process, K ordinary run
-directories, per-member buffers, evaluation, divergence and checkpoints.
+"""The engine (``harness.engine``): K >= 1 seeds in one process, K ordinary run directories,
+per-member buffers, evaluation, divergence and checkpoints, against the reference path
+(``harness.reference``: Tianshou's own SAC, Collector, ReplayBuffer and OffPolicyTrainer).
 
 Tiny settings (``tests/helpers.TINY``: Hopper, 16x16 networks, batch 32, 200-step epochs), one
-torch thread. The strongest check: every member of a group (per-member noise) is *bitwise* the
-single run of its seed (every progress row but the wall time, mini-batch indices, best and
-final weights), which exercises the whole driver (warm-up, collection through Tianshou's
-collector, per-member sampling, evaluation, best/final weights) against ``harness.run.Run``.
+torch thread. The strongest check: every member of a group draws the mini-batch indices of
+the reference run of its seed bitwise, and writes its progress rows, events and weights to
+float32 rounding (``tests.helpers.tolerance``), which exercises the whole
+engine (warm-up, collection through Tianshou's collector, per-member sampling, evaluation,
+best/final weights). Within one group, members are bitwise independent of each other.
 """
 
 from __future__ import annotations
@@ -27,12 +29,13 @@ from tianshou.data import ReplayBuffer
 
 from harness.checkpoint import FAULT_ENV, CheckpointError
 from harness.config import Config, UsageError
+from harness.engine import Engine, execute
 from harness.envs import make_envs
-from harness.group_run import GROUP_CHECKPOINT, GroupRun, check_seeds, execute_group
-from harness.io import PROGRESS_COLUMNS
-from harness.run import Run, build_algorithm
+from harness.io import CHECKPOINT, PROGRESS_COLUMNS
+from harness.policy import build_algorithm
+from harness.reference import ReferenceRun
 from harness.seeding import seed_everything
-from tests.helpers import ROOT, read_progress, without_time
+from tests.helpers import ROOT, read_progress, tolerance, without_time
 from tests.helpers import TINY as CLI_TINY
 
 TINY = dict(
@@ -52,9 +55,9 @@ RESULT_KEYS = {
     "status", "reason", "task", "dist", "ablation", "variant", "seed", "final_return_mean",
     "final_return_std", "final_env_step", "best_return_mean", "best_env_step", "last_step",
     "steps_per_s", "train_time_s", "test_time_s", "wall_time_s", "refill_steps", "device",
-    "threads", "env_backend",
+    "threads", "env_backend", "group",
 }  # fmt: skip
-"""``Run.result``'s keys (a group adds ``"group"``, finished runs ``"buffer_kept"``)."""
+"""``result.json``'s keys (finished runs add ``"buffer_kept"``)."""
 
 
 @pytest.fixture(autouse=True)
@@ -92,7 +95,7 @@ def pair(tmp_path_factory: pytest.TempPathFactory) -> Config:
     """An uninterrupted K = 2 group (tanh_normal: Gaussian noise, so members are bitwise
     isolated, see ``tests/test_grouped.py``)."""
     cfg = config(tmp_path_factory.mktemp("pair"), dist="tanh_normal")
-    assert execute_group(cfg, [0, 1]) == 0
+    assert execute(cfg, [0, 1]) == 0
     return cfg
 
 
@@ -120,7 +123,7 @@ def test_group_writes_ordinary_run_dirs(pair: Config) -> None:
         assert all(np.isfinite(float(r["test_return_mean"])) for r in rows)
         assert rows[0]["critic1_loss"] == "" and float(rows[-1]["critic1_loss"]) > 0
         result = json.loads((d / "result.json").read_text())
-        assert set(result) == RESULT_KEYS | {"group", "buffer_kept"}
+        assert set(result) == RESULT_KEYS | {"buffer_kept"}
         assert result["status"] == "finished" and result["seed"] == seed
         assert result["last_step"] == 600 and result["final_env_step"] == 600
         assert result["final_return_mean"] == float(rows[-1]["test_return_mean"])
@@ -135,7 +138,7 @@ def test_group_writes_ordinary_run_dirs(pair: Config) -> None:
         envs = make_envs("Hopper-v4", seed, 1, True)
         algo = build_algorithm(dataclasses.replace(pair, seed=seed), envs, torch.device("cpu"))
         algo.policy.load_state_dict(saved["policy"], strict=True)
-    assert not (run_dir(pair, 0) / GROUP_CHECKPOINT).exists()
+    assert not (run_dir(pair, 0) / CHECKPOINT).exists()
 
 
 def test_evaluate_and_plot_read_the_member_dirs(pair: Config) -> None:
@@ -160,29 +163,31 @@ def test_finished_members_refuse_a_restart(pair: Config) -> None:
     """A finished member without --resume/--overwrite is a UsageError; --resume of a finished
     group is a no-op (exit 0)."""
     with pytest.raises(UsageError, match="already finished"):
-        execute_group(pair, [0, 1])
+        execute(pair, [0, 1])
     with pytest.raises(UsageError, match="already finished"):
-        execute_group(pair, [1, 2])
+        execute(pair, [1, 2])
     before = (run_dir(pair, 0) / "progress.csv").read_bytes()
-    assert execute_group(dataclasses.replace(pair, resume=True), [0, 1]) == 0
+    assert execute(dataclasses.replace(pair, resume=True), [0, 1]) == 0
     assert (run_dir(pair, 0) / "progress.csv").read_bytes() == before
 
 
-def test_duplicate_seeds_are_refused(tmp_path: Path) -> None:
-    with pytest.raises(UsageError, match="repeat 3"):
-        check_seeds([3, 1, 3])
-    with pytest.raises(UsageError, match="distinct"):
-        execute_group(config(tmp_path), [0, 0])
-    with pytest.raises(UsageError, match="at least one"):
-        GroupRun(config(tmp_path), [])
-    assert not (tmp_path / "Hopper-v4").exists()
+def test_kept_buffer_needs_checkpoints(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    """``--no-checkpoint --keep-buffer`` keeps nothing, and ``result.json`` says so; the
+    progress bar (``--progress-bar``) shows each epoch on stderr."""
+    cfg = config(tmp_path, dist="tanh_normal", checkpoint=False, keep_buffer=True)
+    assert execute(dataclasses.replace(cfg, progress_bar=True), [0, 1]) == 0
+    for seed in (0, 1):
+        result = json.loads((run_dir(cfg, seed) / "result.json").read_text())
+        assert result["buffer_kept"] is False
+        assert not (run_dir(cfg, seed) / CHECKPOINT).exists()
+    assert "Epoch #2" in capsys.readouterr().err
 
 
 # ----------------------------------------------------------------------------- single run
 
 
 class IndexLog:
-    """Every ``ReplayBuffer.sample_indices`` call, by buffer."""
+    """Every ``ReplayBuffer.sample_indices`` draw, by buffer."""
 
     def __init__(self) -> None:
         self.calls: dict[int, list[np.ndarray]] = {}
@@ -197,21 +202,46 @@ def index_log(monkeypatch: pytest.MonkeyPatch) -> Iterator[IndexLog]:
 
     def sample_indices(self: ReplayBuffer, batch_size: int | None) -> np.ndarray:
         out = original(self, batch_size)
-        log.calls.setdefault(id(self), []).append(out.copy())
+        if batch_size:  # 0 asks for every index (Tianshou's NaN scan): no draw
+            log.calls.setdefault(id(self), []).append(out.copy())
         return out
 
     monkeypatch.setattr(ReplayBuffer, "sample_indices", sample_indices)
     yield log
 
 
-def single_run(cfg: Config) -> Run:
+def reference_run(cfg: Config) -> ReferenceRun:
     os.makedirs(cfg.run_dir, exist_ok=True)
-    run = Run(cfg)
+    run = ReferenceRun(dataclasses.replace(cfg, reference_update=True))
     assert run.train(None) == 0
     return run
 
 
-BITWISE_CASES = {
+def assert_rows_close(ref: list[dict[str, str]], mine: list[dict[str, str]]) -> None:
+    """Same counters; every other column within float32 rounding of its update count."""
+    assert len(ref) == len(mine)
+    for a, b in zip(ref, mine):
+        for key in ("env_step", "update_step", "epoch"):
+            assert a[key] == b[key], key
+        n = max(int(a["update_step"]), 1)
+        for key in a.keys() - {"env_step", "update_step", "epoch", "wall_time_s"}:
+            if a[key] == "" or b[key] == "":
+                assert a[key] == b[key], key
+                continue
+            np.testing.assert_allclose(float(b[key]), float(a[key]), rtol=tolerance(n),
+                                       atol=tolerance(n), err_msg=key)  # fmt: skip
+
+
+def assert_scalars_close(ref: dict, mine: dict) -> None:
+    assert ref.keys() == mine.keys()
+    for tag in ref:
+        assert [s for s, _ in ref[tag]] == [s for s, _ in mine[tag]], tag
+        n = max(s for s, _ in ref[tag])
+        a, b = [v for _, v in ref[tag]], [v for _, v in mine[tag]]
+        np.testing.assert_allclose(b, a, rtol=tolerance(n), atol=tolerance(n), err_msg=tag)
+
+
+CASES = {
     "K2-envpool": ([0, 1], "per_member", {}),
     "K2-gymnasium-auto_alpha-2_updates": (
         [2, 0],
@@ -222,32 +252,47 @@ BITWISE_CASES = {
 }
 
 
-@pytest.mark.parametrize("seeds,noise,extra", BITWISE_CASES.values(), ids=BITWISE_CASES.keys())
-def test_members_are_bitwise_their_single_runs(
+@pytest.mark.parametrize("seeds,noise,extra", CASES.values(), ids=CASES.keys())
+def test_members_match_their_reference_runs(
     tmp_path: Path, index_log: IndexLog, seeds: list[int], noise: str, extra: dict[str, Any]
 ) -> None:
     """Beta-OMT: every member of the group (per-member noise; with shared noise a group of
-    one) draws the mini-batch indices of the single run of its seed (its buffer's own
-    generator) and writes its progress rows (wall time aside) and best and final weights,
-    bit for bit."""
-    group = GroupRun(config(tmp_path / "group", **extra), seeds, noise=noise)  # type: ignore[arg-type]
+    one) draws the mini-batch indices of the reference run of its seed (its buffer's own
+    generator), stores the same transitions (same episode ends; observations to rounding)
+    and writes its progress rows, TensorBoard scalars (wall-clock tags aside) and best and
+    final weights to float32 rounding."""
+    group = Engine(config(tmp_path / "group", **extra), seeds, noise=noise)  # type: ignore[arg-type]
     assert group.train(None) == 0
     for m in group.members:
-        single = single_run(config(tmp_path / "single", seed=m.cfg.seed, **extra))
-        ref, mine = index_log.of(single.buffer), index_log.of(m.buffer)
-        assert len(ref) == len(mine) == 400
-        assert all(np.array_equal(a, b) for a, b in zip(ref, mine))
-        d_single, d_group = Path(single.cfg.run_dir), Path(m.dir)
-        rows = without_time(read_progress(d_single / "progress.csv"))
-        assert rows == without_time(read_progress(d_group / "progress.csv"))
-        assert untimed(tensorboard_scalars(d_single)) == untimed(tensorboard_scalars(d_group))
+        ref = reference_run(config(tmp_path / "ref", seed=m.record.cfg.seed, **extra))
+        a, b = index_log.of(ref.buffer), index_log.of(m.buffer)
+        assert len(a) == len(b) == 400
+        assert all(np.array_equal(x, y) for x, y in zip(a, b))
+        n = len(m.buffer)
+        assert len(ref.buffer) == n
+        for key in ("terminated", "truncated", "done"):
+            assert np.array_equal(
+                ref.buffer.get(np.arange(n), key), m.buffer.get(np.arange(n), key)
+            )
+        np.testing.assert_allclose(
+            m.buffer.obs[:n], ref.buffer.obs[:n], rtol=tolerance(400), atol=tolerance(400)
+        )
+        d_ref, d_group = Path(ref.record.dir), Path(m.record.dir)
+        assert_rows_close(
+            read_progress(d_ref / "progress.csv"), read_progress(d_group / "progress.csv")
+        )
+        assert_scalars_close(
+            untimed(tensorboard_scalars(d_ref)), untimed(tensorboard_scalars(d_group))
+        )
         for name in ("policy_final.pt", "policy_best.pt"):
-            a = torch.load(d_single / name, weights_only=False)["policy"]
-            b = torch.load(d_group / name, weights_only=False)["policy"]
-            assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a), name
+            x = torch.load(d_ref / name, weights_only=False)["policy"]
+            y = torch.load(d_group / name, weights_only=False)["policy"]
+            assert x.keys() == y.keys(), name
+            for k in x:
+                np.testing.assert_allclose(y[k], x[k], rtol=tolerance(400), atol=tolerance(400))
     if len(seeds) > 1:
         first, second = (index_log.of(m.buffer) for m in group.members[:2])
-        assert not all(np.array_equal(a, b) for a, b in zip(first, second))
+        assert not all(np.array_equal(x, y) for x, y in zip(first, second))
 
 
 # ----------------------------------------------------------------------------- divergence
@@ -277,10 +322,11 @@ class NanReward:
 def test_one_member_diverges_alone(tmp_path: Path, pair: Config, how: str) -> None:
     """NaN in member 1 (its env's reward from its 450th step, i.e. env step 449, or its actor
     weights at the end of the first epoch): member 1 stops with status diverged at that env
-    step and the reason; member 0 finishes bitwise as in the group where nothing diverged;
-    the group exits 3 and keeps its checkpoint."""
+    step and the reason; member 0 finishes bitwise as in the group where nothing diverged
+    (members are independent by construction); the group exits 3 and keeps its
+    checkpoint."""
     cfg = dataclasses.replace(pair, logdir=str(tmp_path))
-    group = GroupRun(cfg, [0, 1])
+    group = Engine(cfg, [0, 1])
     victim = group.members[1]
     if how == "reward":
         env = NanReward(victim.train_collector.env, after=450)
@@ -309,7 +355,33 @@ def test_one_member_diverges_alone(tmp_path: Path, pair: Config, how: str) -> No
     assert json.loads((run_dir(cfg, 0) / "result.json").read_text())["status"] == "finished"
     ok = without_time(read_progress(run_dir(cfg, 0) / "progress.csv"))
     assert ok == without_time(read_progress(run_dir(pair, 0) / "progress.csv"))
-    assert (run_dir(cfg, 0) / GROUP_CHECKPOINT).exists()
+    assert (run_dir(cfg, 0) / CHECKPOINT).exists()
+
+
+def test_beta_ad_sampler_error_freezes_its_member(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Beta-AD's derivative check (``NonFiniteGradientError``) raised in member 1's sampler
+    mid-run stops member 1 alone (status diverged, the error in the reason, exit 3); member 0
+    finishes. With per-member noise the group samples member by member, so the calls
+    alternate 0, 1, 0, 1, ...: the 1002nd call is member 1's."""
+    from distributions.beta import BetaAD, NonFiniteGradientError
+
+    calls, original = [0], BetaAD.rsample
+
+    def rsample(self: Any, *args: Any, **kwargs: Any) -> Any:
+        calls[0] += 1
+        if calls[0] == 1002:
+            raise NonFiniteGradientError("non-finite dz/dalpha (injected)")
+        return original(self, *args, **kwargs)
+
+    monkeypatch.setattr(BetaAD, "rsample", rsample)
+    cfg = config(tmp_path, dist="beta_ad", ad_backend="torch")
+    assert execute(cfg, [0, 1]) == 3
+    result = json.loads((run_dir(cfg, 1) / "result.json").read_text())
+    assert result["status"] == "diverged" and "NonFiniteGradientError" in result["reason"]
+    assert 200 < result["last_step"] < 600
+    assert json.loads((run_dir(cfg, 0) / "result.json").read_text())["status"] == "finished"
 
 
 # ----------------------------------------------------------------------------- kill, resume
@@ -340,18 +412,18 @@ def test_kill_mid_checkpoint_then_resume_completes_every_member(tmp_path: Path) 
     proc = run_group_cli(*args, "--logdir", str(tmp_path), env={FAULT_ENV: "3"})
     assert proc.returncode == -signal.SIGKILL, proc.stderr[-2000:]
     first = run_dir(cfg, 0)
-    assert list(first.glob(f".tmp-*{GROUP_CHECKPOINT}")), "expected a torn checkpoint"
+    assert list(first.glob(f".tmp-*{CHECKPOINT}")), "expected a torn checkpoint"
     for seed in (0, 1):
         steps = [int(r["env_step"]) for r in read_progress(run_dir(cfg, seed) / "progress.csv")]
         assert steps == [200, 400, 600]
         assert len(list((run_dir(cfg, seed) / "buffer").glob("chunk_*.pt"))) == 3
     with pytest.raises(UsageError, match="--resume"):
-        execute_group(cfg, [0, 1])
+        execute(cfg, [0, 1])
     with pytest.raises(UsageError, match="seeds"):
-        execute_group(dataclasses.replace(cfg, resume=True), [1, 0])
+        execute(dataclasses.replace(cfg, resume=True), [1, 0])
     with pytest.raises(CheckpointError, match="noise"):
-        execute_group(dataclasses.replace(cfg, resume=True), [0, 1], noise="shared")
-    assert execute_group(dataclasses.replace(cfg, resume=True), [0, 1]) == 0
+        execute(dataclasses.replace(cfg, resume=True), [0, 1], noise="shared")
+    assert execute(dataclasses.replace(cfg, resume=True), [0, 1]) == 0
     for seed in (0, 1):
         d = run_dir(cfg, seed)
         rows = read_progress(d / "progress.csv")
@@ -360,7 +432,7 @@ def test_kill_mid_checkpoint_then_resume_completes_every_member(tmp_path: Path) 
         assert result["status"] == "finished" and result["last_step"] == 1000
         assert len(json.loads((d / "config.json").read_text())["launches"]) == 2
         assert not (d / "buffer").exists() and not list(d.glob(".tmp-*"))
-    assert not (first / GROUP_CHECKPOINT).exists()
+    assert not (first / CHECKPOINT).exists()
 
 
 class Killed(BaseException):
@@ -374,7 +446,7 @@ def test_resume_keeps_a_diverged_member_stopped(tmp_path: Path, kill: str) -> No
     still has member 1 running, its result.json says diverged). --resume finishes member 0 and
     leaves member 1 diverged as it was; exit 3."""
     cfg = config(tmp_path, total_steps=1000, dist="tanh_normal")
-    group = GroupRun(cfg, [0, 1])
+    group = Engine(cfg, [0, 1])
     group.members[1].train_collector.env = NanReward(group.members[1].train_collector.env, 450)
     saves, save, diverge = [0], group.save_checkpoint, group._diverge
 
@@ -395,7 +467,7 @@ def test_resume_keeps_a_diverged_member_stopped(tmp_path: Path, kill: str) -> No
         group.train(None)
     diverged = (run_dir(cfg, 1) / "result.json").read_text()
     assert json.loads(diverged)["last_step"] == 449
-    assert execute_group(dataclasses.replace(cfg, resume=True), [0, 1]) == 3
+    assert execute(dataclasses.replace(cfg, resume=True), [0, 1]) == 3
     assert (run_dir(cfg, 1) / "result.json").read_text() == diverged
     rows = read_progress(run_dir(cfg, 0) / "progress.csv")
     assert [int(r["env_step"]) for r in rows] == [200, 400, 600, 800, 1000]
@@ -406,14 +478,14 @@ def test_kept_buffers_continue_to_more_steps(tmp_path: Path) -> None:
     """``keep_buffer``: a finished group keeps its checkpoint and chunks and --resume with a
     larger ``total_steps`` continues both members; without them it is a UsageError."""
     cfg = config(tmp_path, total_steps=400, dist="tanh_normal", keep_buffer=True)
-    assert execute_group(cfg, [0, 1]) == 0
-    assert (run_dir(cfg, 0) / GROUP_CHECKPOINT).exists()
+    assert execute(cfg, [0, 1]) == 0
+    assert (run_dir(cfg, 0) / CHECKPOINT).exists()
     more = dataclasses.replace(cfg, total_steps=600, resume=True, keep_buffer=False)
-    assert execute_group(more, [0, 1]) == 0
+    assert execute(more, [0, 1]) == 0
     for seed in (0, 1):
         d = run_dir(cfg, seed)
         assert [int(r["env_step"]) for r in read_progress(d / "progress.csv")] == STEPS
         assert json.loads((d / "result.json").read_text())["last_step"] == 600
         assert not (d / "buffer").exists()
     with pytest.raises(UsageError, match="--keep-buffer"):
-        execute_group(dataclasses.replace(more, total_steps=800), [0, 1])
+        execute(dataclasses.replace(more, total_steps=800), [0, 1])

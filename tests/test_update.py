@@ -1,22 +1,20 @@
-"""Grouped runs (``harness.grouped``): K stacked SAC runs compute what K single runs compute.
+"""The SAC update (``harness.update.GroupedSAC``) against Tianshou's own ``SAC.update``.
 
-Protocol (as ``tests/test_fast_sac.py``): members are built by ``build_algorithm`` after
-``seed_everything(seed_k)``, so member k starts from the single run's weights; both sides draw
-the same mini-batch indices and start their updates from the same torch seed.
+Members are built by ``build_algorithm`` after ``seed_everything(seed_k)``, so member k starts
+from the weights of seed k; both sides draw the same mini-batch indices (a copy of the same
+buffer sampler) and the same noise stream (a generator seeded as the reference's global one).
 
-Why bitwise equality is expected, and asserted. Every op of the update is element-wise or a
-per-member reduction, except the matrix products. On this CPU (MKL sgemm, one thread)
-``torch.baddbmm`` on ``[K, B, in] x [K, in, out]`` gives, per member, bitwise the result of
-``F.linear`` on ``[B, in]`` (forward and all three gradients) for K = 1 and for every layer
-with more than one output; a one-output layer (the critics' last) takes another kernel when
-K > 1 and differs in the last bits (measured: 1.7e-5 on a [256, 256] x [256, 1] product),
-which is why :func:`harness.grouped.stacked_linear` runs those as K ``addmm`` calls. Adam,
-Polyak and alpha are element-wise on the stacked tensors. So: a K = 1 group equals FastSAC
-bitwise (losses, parameters, targets, alpha and Adam moments after 50 updates: max abs
-difference 0.0), and with per-member noise a member of a K = 3 group equals the K = 1 group
-of its generator bitwise. A BLAS whose batched kernel sums in another order would break
-these assertions; the right tolerance there is FastSAC's fused-Adam one (rtol 1e-4, atol 1e-5
-on parameters after 50 updates), since the error is last-bit rounding per step.
+What is exact and what is not. The update is Tianshou's arithmetic op for op, but a batched
+``baddbmm`` is not the kernel ``F.linear`` runs, and the kernels differ between CPUs (AVX2,
+AVX-512, AMX). So the engine equals Tianshou to float32 rounding: ``tests.helpers.tolerance``
+allows
+``n * ULPS_PER_UPDATE`` float32 epsilons of relative error after ``n`` updates (each update
+rounds through reductions of up to 256 terms, ~sqrt(256) = 16 ulps, in the forward pass and
+again in both backward products and Adam; 64 bounds that with room, and the error of one
+update feeds the next at most linearly over the few dozen updates compared). What must be
+exact is exact: the mini-batch indices, the noise streams (generator states after the
+updates) and, within one group, the isolation of members (every op is per member, so a
+member's bits cannot depend on another member's values).
 """
 
 from __future__ import annotations
@@ -33,14 +31,19 @@ from tianshou.data import Batch, ReplayBuffer
 
 from harness.config import Config
 from harness.envs import EnvBundle
-from harness.grouped import GroupBatch, GroupedSAC, gather_batch
-from harness.run import build_algorithm
+from harness.policy import build_algorithm
 from harness.seeding import seed_everything
-from tests.helpers import train_updates
+from harness.update import GroupBatch, GroupedSAC, gather_batch
+from tests.helpers import tolerance, train_updates
 
 CPU = torch.device("cpu")
 N_UPDATES = 50
 SMALL = [32, 32]
+
+
+def close(a: Any, b: Any, n_updates: int, what: str = "") -> None:
+    tol = tolerance(n_updates)
+    np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=tol, atol=tol, err_msg=what)
 
 
 def build(cfg: Config, envs: EnvBundle, seed: int) -> SAC:
@@ -83,22 +86,6 @@ def losses(stats: Any) -> np.ndarray:
     alpha_loss = stats.alpha_loss if stats.alpha_loss is not None else torch.zeros_like(stats.alpha)
     cols = [stats.actor_loss, stats.critic1_loss, stats.critic2_loss, stats.alpha, alpha_loss]
     return torch.stack(cols, 1).numpy()
-
-
-def train_fast(algo: SAC, buffer: ReplayBuffer, n: int, seed: int = 123) -> np.ndarray:
-    """``n`` FastSAC updates from a private copy of ``buffer`` (its sampler state included)."""
-    return train_updates(algo, buffer, n, seed)
-
-
-def train_k1(group: GroupedSAC, buffer: ReplayBuffer, n: int, seed: int = 123) -> np.ndarray:
-    """The same mini-batches as :func:`train_fast` (drawn from a copy of the same sampler)."""
-    buffer = copy.deepcopy(buffer)
-    torch.manual_seed(seed)
-    rows = []
-    for _ in range(n):
-        idx = buffer.sample_indices(256)
-        rows.append(losses(group.update(gather_batch([buffer], [idx], CPU)))[0])
-    return np.array(rows, dtype=np.float64)
 
 
 def sac_state(algo: SAC) -> dict[str, Any]:
@@ -155,48 +142,106 @@ def differs(a: dict[str, torch.Tensor], b: dict[str, torch.Tensor], member: int)
 
 
 K1_CASES = [
-    ("beta_omt", False, SMALL),
-    ("tanh_normal", False, SMALL),
-    ("tanh_normal", True, SMALL),
-    ("normal", False, SMALL),
-    ("beta_ad", False, SMALL),
-    ("beta_omt", True, [256, 256]),
+    ("beta_omt", False, SMALL, False),
+    ("tanh_normal", False, SMALL, False),
+    ("tanh_normal", True, SMALL, False),
+    ("normal", False, SMALL, False),
+    ("beta_ad", False, SMALL, False),
+    ("beta_omt", True, [256, 256], False),
+    ("tanh_normal", False, SMALL, True),
 ]
 
 
-@pytest.mark.parametrize("dist,auto_alpha,hidden", K1_CASES)
-def test_k1_group_is_fast_sac(
-    envs: EnvBundle, replay: ReplayBuffer, dist: str, auto_alpha: bool, hidden: list[int]
+class IndexLog:
+    """Every ``sample_indices`` draw of a buffer (patched on the class)."""
+
+    def __init__(self, monkeypatch: pytest.MonkeyPatch) -> None:
+        self.calls: list[np.ndarray] = []
+        original = ReplayBuffer.sample_indices
+
+        def sample_indices(buf: ReplayBuffer, batch_size: int | None) -> np.ndarray:
+            idx = original(buf, batch_size)
+            self.calls.append(np.array(idx))
+            return idx
+
+        monkeypatch.setattr(ReplayBuffer, "sample_indices", sample_indices)
+
+    def take(self) -> list[np.ndarray]:
+        calls, self.calls = self.calls, []
+        return calls
+
+
+def train_reference(algo: SAC, buffer: ReplayBuffer, n: int, seed: int = 123) -> np.ndarray:
+    """``n`` Tianshou ``SAC.update`` calls from a private copy of ``buffer``."""
+    return train_updates(algo, buffer, n, seed)
+
+
+def train_k1(group: GroupedSAC, buffer: ReplayBuffer, n: int) -> np.ndarray:
+    """The same mini-batches as :func:`train_reference` (a copy of the same sampler)."""
+    buffer = copy.deepcopy(buffer)
+    rows = []
+    for _ in range(n):
+        idx = buffer.sample_indices(256)
+        rows.append(losses(group.update(gather_batch([buffer], [idx], CPU)))[0])
+    return np.array(rows, dtype=np.float64)
+
+
+def k1_group(algo: SAC, seed: int = 123, **kw: Any) -> tuple[GroupedSAC, torch.Generator]:
+    """A group of one of ``algo`` whose noise stream is ``torch.manual_seed(seed)``'s."""
+    generator = torch.Generator().manual_seed(seed)
+    return GroupedSAC([algo], noise="per_member", generators=[generator], **kw), generator
+
+
+def assert_close_state(a: dict[str, Any], b: dict[str, Any], n_updates: int) -> None:
+    assert a.keys() == b.keys()
+    for key in a:
+        close(a[key], b[key], n_updates, key)
+
+
+@pytest.mark.parametrize("dist,auto_alpha,hidden,fused", K1_CASES)
+def test_k1_update_matches_tianshou(
+    envs: EnvBundle,
+    replay: ReplayBuffer,
+    monkeypatch: pytest.MonkeyPatch,
+    dist: str,
+    auto_alpha: bool,
+    hidden: list[int],
+    fused: bool,
 ) -> None:
-    """A group of one equals FastSAC bitwise over 50 updates (see the module docstring): same
-    losses; same parameters, targets, alpha and Adam moments (``write_member``). Beta-AD runs
-    with ``ad_backend="torch"``; the last case is the paper's 256x256 network."""
+    """A group of one against Tianshou's ``SAC.update`` over 50 updates: the same mini-batch
+    indices and noise stream, bitwise; losses, parameters, targets, alpha and Adam moments
+    within float32 rounding (:func:`tolerance`). Beta-AD runs with ``ad_backend="torch"``;
+    the 256x256 case is the paper's network; the last case runs Adam's fused kernel."""
     cfg = Config(dist=dist, auto_alpha=auto_alpha, ad_backend="torch", hidden_sizes=hidden)
-    fast = build(cfg, envs, 0)
-    group = GroupedSAC([build(cfg, envs, 0)])
-    initial = group.member_state_dict(0)
-    for key, value in initial.items():
-        assert torch.equal(value, fast.state_dict()[key]), f"initial {key}"
-    a, b = train_fast(fast, replay, N_UPDATES), train_k1(group, replay, N_UPDATES)
+    reference = build(cfg, envs, 0)
+    group, generator = k1_group(build(cfg, envs, 0), fused_adam=fused)
+    for key, value in group.member_state_dict(0).items():
+        assert torch.equal(value, reference.state_dict()[key]), f"initial {key}"
+    log = IndexLog(monkeypatch)
+    a = train_reference(reference, replay, N_UPDATES)
+    ref_indices, ref_stream = log.take(), torch.get_rng_state()
+    b = train_k1(group, replay, N_UPDATES)
+    assert all(np.array_equal(x, y) for x, y in zip(ref_indices, log.take(), strict=True))
+    assert torch.equal(generator.get_state(), ref_stream)
     assert np.isfinite(a).all() and a[:, 1].std() > 0
-    assert np.array_equal(a, b)
+    close(b, a, N_UPDATES, "losses")
     member = build(cfg, envs, 7)  # other weights: everything must be overwritten
     group.write_member(0, member)
-    assert_same_state(sac_state(fast), sac_state(member))
+    assert_close_state(sac_state(member), sac_state(reference), N_UPDATES)
 
 
 def test_group_of_trained_runs_continues_them(envs: EnvBundle, replay: ReplayBuffer) -> None:
-    """Stacking trained members copies their Adam moments: FastSAC trained 5 updates, then
-    grouped, goes on bitwise as FastSAC itself (automatic alpha, its optimiser included)."""
+    """Stacking trained members copies their Adam moments: a Tianshou SAC trained 5 updates,
+    then grouped, goes on as Tianshou itself (automatic alpha, its optimiser included)."""
     cfg = Config(dist="tanh_normal", auto_alpha=True, hidden_sizes=SMALL)
-    fast = build(cfg, envs, 0)
-    train_fast(fast, replay, 5, seed=1)
-    group = GroupedSAC([copy.deepcopy(fast)])
-    a, b = train_fast(fast, replay, 10), train_k1(group, replay, 10)
-    assert np.array_equal(a, b)
+    reference = build(cfg, envs, 0)
+    train_reference(reference, replay, 5, seed=1)
+    group, _ = k1_group(copy.deepcopy(reference))
+    a, b = train_reference(reference, replay, 10), train_k1(group, replay, 10)
+    close(b, a, 15, "losses")
     member = build(cfg, envs, 7)
     group.write_member(0, member)
-    assert_same_state(sac_state(fast), sac_state(member))
+    assert_close_state(sac_state(member), sac_state(reference), 15)
 
 
 # ---------------------------------------------------------------------------- member export
@@ -204,7 +249,8 @@ def test_group_of_trained_runs_continues_them(envs: EnvBundle, replay: ReplayBuf
 
 def test_member_export_is_the_single_run_format(envs: EnvBundle, replay: ReplayBuffer) -> None:
     """Member k's weights: ``SAC.state_dict`` keys and shapes (``[out, in]`` weights), a
-    ``policy.state_dict()`` that loads strictly and acts as the group does, and a group
+    ``policy.state_dict()`` that loads strictly and acts as the group does (to rounding: its
+    ``nn.Linear`` runs ``F.linear``, the group ``baddbmm``), and a group
     rebuilt from the exported algorithms equals the original (Adam moments included)."""
     cfg = Config(dist="beta_omt", auto_alpha=True, hidden_sizes=SMALL)
     group = make_group(cfg, envs, 3)
@@ -222,7 +268,7 @@ def test_member_export_is_the_single_run_format(envs: EnvBundle, replay: ReplayB
         policy.load_state_dict(group.member_policy_state_dict(k), strict=True)
         with torch.no_grad():
             act = policy(Batch(obs=obs[k], info=Batch())).act
-        assert torch.equal(act, group.act(obs, deterministic=True)[k])
+        close(act, group.act(obs, deterministic=True)[k], 1, "evaluation action")
     assert_members(group_tensors(GroupedSAC(exported)), group_tensors(group), [0, 1, 2])
 
 
@@ -354,8 +400,8 @@ def test_group_members_equal_k1_groups_with_their_noise(
     envs: EnvBundle, replay: ReplayBuffer
 ) -> None:
     """Per-member noise: each member of a K = 3 group (Beta-OMT, automatic alpha) equals the
-    K = 1 group of its seed and generator bitwise over 50 updates (losses and all tensors).
-    With the K = 1 test above, member k is FastSAC with seed k fed the same noise stream."""
+    K = 1 group of its seed and generator over 50 updates, to float32 rounding (losses and
+    all tensors), and draws the same noise stream bitwise."""
     cfg = Config(dist="beta_omt", auto_alpha=True, hidden_sizes=SMALL)
     group = make_group(cfg, envs, 3, "per_member")
     gens = generators(3)
@@ -363,13 +409,15 @@ def test_group_members_equal_k1_groups_with_their_noise(
         GroupedSAC([build(cfg, envs, k)], noise="per_member", generators=[gens[k]])
         for k in range(3)
     ]
-    for batch in batches(replay, 3, N_UPDATES):
+    for n, batch in enumerate(batches(replay, 3, N_UPDATES), start=1):
         rows = losses(group.update(batch))
         for k, single in enumerate(singles):
-            assert np.array_equal(rows[k], losses(single.update(member_batch(batch, k)))[0])
+            close(rows[k], losses(single.update(member_batch(batch, k)))[0], n, f"member {k}")
     for k, single in enumerate(singles):
-        one = group_tensors(single)
-        assert_members({key: v[k : k + 1] for key, v in group_tensors(group).items()}, one, [0])
+        grouped = group_tensors(group)
+        for key, value in group_tensors(single).items():
+            close(grouped[key][k], value[0], N_UPDATES, f"{key}[{k}]")
+        assert torch.equal(group.generators[k].get_state(), single.generators[0].get_state())
 
 
 def _loss_curves(make: Callable[[], list[GroupedSAC]], data: list[GroupBatch], seed: int):
@@ -449,14 +497,23 @@ def test_bf16_update_is_close_to_fp32_and_keeps_fp32_state(
     assert bf16.hidden_dtype is None and bf16.act(obs, True).dtype == torch.float32
 
 
-def test_bf16_needs_seeds_and_is_recorded(tmp_path: Any) -> None:
+def test_precision_is_parsed_and_recorded() -> None:
+    """``--precision bf16`` (faked fast hardware) applies to ``--seed`` and ``--seeds`` runs,
+    never to ``--reference-update``; ``auto`` resolves to what pays."""
     from harness.config import UsageError, parse_command
 
-    with pytest.raises(UsageError, match="--precision bf16 needs --seeds"):
-        parse_command(["--precision", "bf16", "--seed", "1"])
+    native = {"SACBETA_FAKE_BF16": "native"}
+    with pytest.MonkeyPatch.context() as mp:
+        for key, value in native.items():
+            mp.setenv(key, value)
+        assert parse_command(["--precision", "bf16", "--seed", "1"]).config.precision == "bf16"
+        cmd = parse_command(["--precision", "auto", "--seeds", "0", "1"])
+        assert cmd.config.precision == "bf16" and cmd.config.variant == "beta_omt-bf16"
+        with pytest.raises(UsageError, match="--reference-update"):
+            parse_command(["--precision", "bf16", "--reference-update"])
+        mp.setenv("SACBETA_FAKE_BF16", "slow")
+        assert parse_command(["--precision", "auto"]).config.precision == "fp32"
     with pytest.raises(UsageError, match="--reference-update"):
         parse_command(["--seeds", "0", "1", "--reference-update"])
-    cmd = parse_command(["--precision", "bf16", "--seeds", "0", "1"])
-    assert cmd.config.precision == "bf16" and cmd.config.to_dict()["precision"] == "bf16"
     with pytest.raises(ValueError, match="unknown precision"):
         GroupedSAC([], precision="fp16")

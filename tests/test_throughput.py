@@ -1,0 +1,127 @@
+"""``benchmarks/throughput.py``: the quick run's files and the matrix-product bound's formula.
+
+Timings are only checked for presence (the machine is shared); the multiply-add count is
+checked against torch's FLOP counter on the engine's update.
+"""
+
+from __future__ import annotations
+
+import csv
+import importlib.util
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+ROOT = Path(__file__).resolve().parent.parent
+SCRIPT = ROOT / "benchmarks" / "throughput.py"
+
+
+def _load_benchmark() -> Any:
+    spec = importlib.util.spec_from_file_location("throughput_bench", SCRIPT)
+    assert spec is not None and spec.loader is not None
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = mod  # dataclasses look their module up
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def test_quick_benchmark(tmp_path: Path) -> None:
+    """``--quick`` with stock, the reference path, the K=1 engine, a group and a bf16 group
+    (refused by a faked slow-bf16 probe): CSV, Markdown and JSON, each naming the machine."""
+    from harness.machine import describe_cpu, machine_facts
+
+    prefix = tmp_path / "x"
+    variants = ["stock", "beta_omt:reference", "beta_omt", "beta_omt:group2"]
+    variants.append("beta_omt:group2-bf16")
+    proc = subprocess.run(
+        [sys.executable, str(SCRIPT), "--quick", "--variants", *variants, "--out", str(prefix)],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=300,
+        env={**os.environ, "TF_CPP_MIN_LOG_LEVEL": "3", "SACBETA_FAKE_BF16": "slow"},
+    )
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    cpu = describe_cpu(machine_facts("cpu", 1))
+
+    with open(f"{prefix}.csv", newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    assert [r["variant"] for r in rows] == variants[:4]  # one repetition, in the given order
+    for r in rows:
+        assert float(r["steps_per_s"]) > 0 and r["cpu"] == cpu and r["torch"]
+    group = next(r for r in rows if r["variant"] == "beta_omt:group2")
+    assert group["members"] == "2"
+    assert float(group["total_steps_per_s"]) == pytest.approx(
+        2 * float(group["steps_per_s"]), rel=1e-3
+    )
+
+    md = Path(f"{prefix}.md").read_text()
+    machine = next(line for line in md.splitlines() if line.startswith("Machine: "))
+    assert cpu in machine and "torch CPU capability" in machine and "MKL" in machine
+    assert md.index("Machine: ") < md.index("| variant |")
+    for label, k in [("stock", 1), ("beta_omt:reference", 1), ("beta_omt", 1)]:
+        assert f"| {label} | {k} |" in md
+    assert "| beta_omt:group2 | 2 |" in md and "fraction of bound" in md
+    assert "Skipped beta_omt:group2-bf16: --precision bf16" in md and "faked" in md
+    assert "Load average" in md
+    lines = proc.stdout.splitlines()  # the console summary starts with the machine too
+    table = next(i for i, line in enumerate(lines) if line.startswith("| variant |"))
+    assert lines[table - 2] == machine
+
+    meta = json.loads(Path(f"{prefix}.json").read_text())
+    assert meta["machine"]["cpu_capability"] and "beta_omt:group2-bf16" in meta["skipped"]
+    assert meta["gemm_macs_per_s"]["used"]["fp32"] > 0
+
+
+def test_run_step_macs_hopper() -> None:
+    """282.2 M multiply-adds per run-step: Hopper-v4, 256x256, batch 256."""
+    bench = _load_benchmark()
+    assert bench.run_step_macs(11, 3, [256, 256], 256) == 282_202_368
+
+
+def test_run_step_macs_matches_flop_counter() -> None:
+    """The formula equals torch's count of the engine's matrix products: one
+    ``GroupedSAC.update`` (K = 1) and one collection forward, uneven widths, auto alpha."""
+    import gymnasium as gym
+    import torch
+    from tianshou.data import Batch, ReplayBuffer
+    from torch.utils.flop_counter import FlopCounterMode
+
+    from harness.config import Config
+    from harness.envs import EnvBundle
+    from harness.policy import build_algorithm
+    from harness.update import GroupedSAC, gather_batch
+
+    bench = _load_benchmark()
+    obs_dim, act_dim, hidden, batch = 7, 2, [48, 24, 16], 32
+    torch.manual_seed(0)
+    torch.distributions.Distribution.set_default_validate_args(False)
+    obs = gym.spaces.Box(-np.inf, np.inf, (obs_dim,), np.float64)
+    act = gym.spaces.Box(-1.0, 1.0, (act_dim,), np.float32)
+    cfg = Config(dist="tanh_normal", hidden_sizes=hidden, auto_alpha=True)
+    algo = build_algorithm(cfg, EnvBundle(None, None, obs, act, "none"), torch.device("cpu"))
+    group = GroupedSAC([algo], noise="shared")
+    rng = np.random.default_rng(0)
+    buffer = ReplayBuffer(200)
+    for _ in range(100):
+        buffer.add(
+            Batch(
+                obs=rng.normal(size=obs_dim),
+                act=rng.uniform(-1, 1, act_dim),
+                rew=float(rng.normal()),
+                terminated=False,
+                truncated=False,
+                obs_next=rng.normal(size=obs_dim),
+            )
+        )
+    minibatch = gather_batch([buffer], [rng.integers(0, 100, batch)], torch.device("cpu"))
+    with FlopCounterMode(display=False) as counter:
+        group.update(minibatch)
+        group.actor_raw(torch.zeros(1, 1, obs_dim))
+    assert counter.get_total_flops() == 2 * bench.run_step_macs(obs_dim, act_dim, hidden, batch)
