@@ -325,17 +325,17 @@ def check_weights_config(saved: Any, cfg: Any, path: str) -> None:
 
 
 def scored_episodes(algo: Any, cfg: Any, seed: int, episodes: int) -> dict[str, Any]:
-    """The harness's evaluation: ``NoGradCollector(algo, envs.test)`` reset, then
+    """The harness's evaluation: ``evaluation_collector(algo, envs.test)`` reset, then
     ``collect(n_episode=episodes)``, on freshly built, seeded test envs."""
     from harness.envs import make_envs
-    from harness.policy import NoGradCollector
+    from harness.policy import evaluation_collector
     from harness.seeding import seed_everything
 
     seed_everything(seed)  # used only by --stochastic (a deterministic eval draws nothing)
     envs = make_envs(cfg.task, seed, min(episodes, 10), cfg.envpool)
     envs.train.close()
     try:
-        collector = NoGradCollector(algo, envs.test)
+        collector = evaluation_collector(algo, envs.test)
         collector.reset(reset_stats=False)  # as Tianshou's trainer before each evaluation
         stats = collector.collect(n_episode=episodes)
     finally:
@@ -402,7 +402,7 @@ def rendered_episodes(algo: Any, task: str, seed: int, out: Outputs) -> Rendered
     """Play ``out.episodes`` episodes in a gymnasium env, render the frames, write files."""
     from tianshou.env import DummyVectorEnv
 
-    from harness.policy import NoGradCollector
+    from harness.policy import evaluation_collector
     from harness.seeding import seed_everything
 
     env = _recording_env(task, out)
@@ -410,7 +410,7 @@ def rendered_episodes(algo: Any, task: str, seed: int, out: Outputs) -> Rendered
     try:
         venv.seed(seed + 1)  # as harness.envs seeds a gymnasium test env
         seed_everything(seed)
-        collector = NoGradCollector(algo, venv)
+        collector = evaluation_collector(algo, venv)
         collector.reset(reset_stats=False)
         stats = collector.collect(n_episode=out.episodes)
         episodes = [states for states in env.episodes if len(states) > 1]

@@ -22,6 +22,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     """Parse, validate and run; bad input exits 2 with one line on stderr."""
     from harness.config import UsageError, parse_command
 
+    # Tianshou imports Ray (~0.5 s) for its RayVectorEnv, which a training process never uses.
+    sys.modules.setdefault("ray", None)  # type: ignore[arg-type]
     try:
         command = parse_command(argv)
         from harness.checkpoint import CheckpointError

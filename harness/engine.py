@@ -64,7 +64,12 @@ from harness.config import Config, resolve_device, resolve_threads
 from harness.envs import EnvBundle, make_envs
 from harness.exits import EXIT_DIVERGED, EXIT_OK
 from harness.outputs import RunRecord
-from harness.policy import NoGradCollector, NonFiniteParameterError, build_algorithm
+from harness.policy import (
+    NoGradCollector,
+    NonFiniteParameterError,
+    build_algorithm,
+    evaluation_collector,
+)
 from harness.seeding import derive_seed, seed_everything, set_rng_state
 from harness.update import GroupedSAC, GroupedStats, Noise, default_generator, gather_batch
 
@@ -135,7 +140,7 @@ def build_member(index: int, cfg: Config, seeds: list[int], device: torch.device
         buffer=buffer,
         feed=feed,
         train_collector=NoGradCollector(feed, envs.train, buffer),
-        test_collector=NoGradCollector(algo, envs.test),
+        test_collector=evaluation_collector(algo, envs.test),
     )
 
 

@@ -57,9 +57,26 @@ def test_smoke_run_writes_every_output(smoke_root: Path, dist: str, ablation: li
     assert "git_commit" in config and config["env_backend"] in ("envpool", "gymnasium")
 
 
-@pytest.mark.parametrize("dist", ["beta_ad", "beta_omt"])
-def test_same_seed_gives_identical_progress(smoke_root: Path, tmp_path: Path, dist: str) -> None:
-    proc = run_cli(*TINY, "--dist", dist, "--logdir", str(tmp_path))
+def test_bf16_is_refused_where_it_would_be_slower(tmp_path: Path) -> None:
+    """``--precision bf16`` on hardware without fast bf16 (the probe faked slow, so the test
+    means the same on every CPU) exits 2 with one line naming the CPU and the ratio."""
+    proc = run_cli(
+        *TINY, "--precision", "bf16", "--logdir", str(tmp_path), env={"SACBETA_FAKE_BF16": "slow"}
+    )
+    assert proc.returncode == 2
+    (line,) = proc.stderr.strip().splitlines()
+    assert "would be slower on this CPU" in line and "0.02x the fp32 speed" in line, line
+    assert "--precision fp32 or auto" in line
+    assert not (tmp_path / "Hopper-v4").exists()
+
+
+@pytest.mark.parametrize("dist,seed_flag", [("beta_ad", "--seed"), ("beta_omt", "--seeds")])
+def test_same_seed_gives_identical_progress(
+    smoke_root: Path, tmp_path: Path, dist: str, seed_flag: str
+) -> None:
+    """The same command twice writes the same ``progress.csv`` (wall time aside), and
+    ``--seeds 0`` writes what ``--seed 0`` writes (a ``--seed`` run is a group of one)."""
+    proc = run_cli(*TINY, "--dist", dist, seed_flag, "0", "--logdir", str(tmp_path))
     assert proc.returncode == 0, proc.stderr[-3000:]
     first = read_progress(_run_dir(smoke_root, dist, []) / "progress.csv")
     second = read_progress(_run_dir(tmp_path, dist, []) / "progress.csv")
@@ -101,7 +118,7 @@ BAD_INPUT = [
     (["--total-steps", "2.5"], "invalid integer value: '2.5'"),
     (["--batch-size", "1e-3"], "invalid integer value: '1e-3'"),
     (["--buffer-size", "inf"], "invalid integer value: 'inf'"),
-    (["--reference-update", "--fused-adam"], "--fused-adam applies to the default update"),
+    (["--reference-update", "--fused-adam"], "--fused-adam applies to the engine's update"),
     (["--alpha", "inf"], "--alpha must be finite"),
     (["--auto-alpha", "--target-entropy", "nan"], "--target-entropy must be finite"),
     (["--buffer-size", "1e18"], "GiB of memory available"),
@@ -112,6 +129,8 @@ BAD_INPUT = [
     (["--seed", "1", "--seeds", "0", "1"], "--seed and --seeds exclude each other"),
     (["--seeds", "0", "-4"], "--seeds must be in [0, "),
     (["--hidden-sizes", "1000000", "1000000"], "GiB of weights, more than the"),
+    (["--seeds", "0", "1", "--reference-update"], "--reference-update trains one --seed"),
+    (["--reference-update", "--precision", "auto"], "--precision applies to the engine's"),
 ]
 
 

@@ -276,8 +276,9 @@ def _package_import_graph(pkg_dir: Path) -> dict[str, set[str]]:
     edge to the submodule ``x`` when there is one, else to the package (its ``__init__``).
     The implicit import of the parent package by a submodule import is not an edge.
     """
+    package = pkg_dir.name
     modules = {
-        PACKAGE if f.stem == "__init__" else f"{PACKAGE}.{f.stem}": f
+        package if f.stem == "__init__" else f"{package}.{f.stem}": f
         for f in sorted(pkg_dir.glob("*.py"))
     }
     graph: dict[str, set[str]] = {}
@@ -289,7 +290,7 @@ def _package_import_graph(pkg_dir: Path) -> dict[str, set[str]]:
             elif isinstance(node, ast.ImportFrom):
                 base = node.module or ""
                 if node.level:  # relative: resolve against the package
-                    base = f"{PACKAGE}.{base}" if base else PACKAGE
+                    base = f"{package}.{base}" if base else package
                 subs = [f"{base}.{alias.name}" for alias in node.names]
                 targets = [t for t in subs if t in modules] or [base]
             else:
@@ -388,3 +389,12 @@ def test_beta_ad_torch_backend_falls_back_without_numba() -> None:
         [sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, env=env
     )
     assert out.returncode == 0 and "ok" in out.stdout, out.stderr[-2000:]
+
+
+def test_harness_import_graph_is_acyclic() -> None:
+    """``harness/`` too: config -> engine -> update -> distributions, no module importing a
+    module that imports it back (function-level imports included)."""
+    graph = _package_import_graph(ROOT / "harness")
+    assert "harness.update" in graph["harness.engine"]
+    cycle = _find_cycle(graph)
+    assert cycle is None, "import cycle in harness/: " + " -> ".join(cycle or [])

@@ -93,9 +93,9 @@ def test_refill_after_resume_samples_from_pi(tmp_path: Path) -> None:
     """With ``--no-checkpoint-buffer`` the refilled transitions are draws from pi, not the
     deterministic evaluation action (the policy's mean) that it takes outside a training step.
     """
-    from harness.run import Run, prepare_run_dir
-
-    from harness.config import parse_config
+    from harness.config import parse_command
+    from harness.engine import ENGINE, Engine
+    from harness.outputs import prepare
 
     args = [*LONG, "--no-checkpoint-buffer", "--logdir", str(tmp_path)]
     env = {**os.environ, "TF_CPP_MIN_LOG_LEVEL": "3", FAULT_ENV: "3"}
@@ -103,14 +103,17 @@ def test_refill_after_resume_samples_from_pi(tmp_path: Path) -> None:
         [sys.executable, str(ROOT / "mujoco_sac.py"), *args], cwd=ROOT, env=env, timeout=300
     )
     assert proc.returncode == -signal.SIGKILL
-    cfg = parse_config([*args, "--resume"])
-    state = prepare_run_dir(cfg)
+    command = parse_command([*args, "--resume"])
+    cfg = command.config
+    state = prepare(cfg, command.seeds, ENGINE)
     assert isinstance(state, dict)
-    run = Run(cfg)
-    run._resume(state)
+    engine = Engine(cfg, command.seeds)
+    engine._resume(state)
+    (run,) = engine.members
     n = len(run.buffer)
-    assert n == run.refill_steps == 200
+    assert n == run.record.refill_steps == 200
     obs, act = run.buffer.obs[:n], run.buffer.act[:n]
+    run.algo.policy.load_state_dict(engine.group.member_policy_state_dict(0))
     with torch.no_grad():
         mean_act = run.algo.policy(Batch(obs=obs, info=None)).act.numpy()
     assert not run.algo.policy.is_within_training_step  # so the call above took the mean

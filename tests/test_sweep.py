@@ -68,7 +68,7 @@ for seed in seeds:
     with open(os.path.join(run_dir(seed), "config.json"), "w") as fh:
         json.dump(config, fh)
 if args.seeds and behaviour.get("checkpoint"):
-    open(os.path.join(run_dir(seeds[0]), "group_checkpoint.pt"), "w").close()
+    open(os.path.join(run_dir(seeds[0]), "checkpoint.pt"), "w").close()
 time.sleep(float(os.environ.get("STUB_SLEEP", "0")))
 rc = 0
 for seed, key in zip(seeds, keys):
@@ -398,7 +398,7 @@ def test_grouped_crash_resumes_the_recorded_group(tmp_path: Path, stub_env: dict
     assert "2 runs" in proc.stdout and "2 to resume" in proc.stdout
 
     # without the group checkpoint only the unfinished members restart, as a group
-    (cell / "seed_0" / "group_checkpoint.pt").unlink()
+    (cell / "seed_0" / "checkpoint.pt").unlink()
     proc = run_all([*grid, "--seeds", "0", "1", "2", "3"], stub_env, tmp_path)
     assert proc.returncode == 0, proc.stdout + proc.stderr
     assert "1 already ended (skipped), 2 to resume, 1 new" in proc.stdout
