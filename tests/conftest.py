@@ -1,4 +1,4 @@
-"""Module-scoped Hopper fixtures shared by the update tests (FastSAC, grouped SAC)."""
+"""Module-scoped Hopper fixtures shared by the update tests (engine update, reference path)."""
 
 from __future__ import annotations
 

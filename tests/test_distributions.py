@@ -7,9 +7,6 @@ differences of scipy's regularised incomplete beta function, and closed-form mom
 from __future__ import annotations
 
 import ast
-import os
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -28,6 +25,7 @@ from distributions import (
     get_family,
 )
 from distributions.registry import FAMILIES, DistOptions
+from tests.helpers import run_python
 
 BETAS = [BetaOMT, BetaAD]
 
@@ -358,11 +356,7 @@ def test_light_families_do_not_load_tensorflow_or_numba() -> None:
         "assert not bad, bad\n"
         "print('ok')\n"
     )
-    env = {**os.environ, "PYTHONPATH": str(ROOT)}
-    out = subprocess.run(
-        [sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, env=env
-    )
-    assert out.returncode == 0 and "ok" in out.stdout, out.stderr[-2000:]
+    run_python(code)
 
 
 def test_beta_ad_torch_backend_falls_back_without_numba() -> None:
@@ -384,11 +378,7 @@ def test_beta_ad_torch_backend_falls_back_without_numba() -> None:
         "    raise AssertionError('impl=numba ran without numba')\n"
         "print('ok')\n"
     )
-    env = {**os.environ, "PYTHONPATH": str(ROOT)}
-    out = subprocess.run(
-        [sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, env=env
-    )
-    assert out.returncode == 0 and "ok" in out.stdout, out.stderr[-2000:]
+    run_python(code)
 
 
 def test_harness_import_graph_is_acyclic() -> None:

@@ -93,7 +93,7 @@ def run_dir(cfg: Config, seed: int) -> Path:
 @pytest.fixture(scope="module")
 def pair(tmp_path_factory: pytest.TempPathFactory) -> Config:
     """An uninterrupted K = 2 group (tanh_normal: Gaussian noise, so members are bitwise
-    isolated, see ``tests/test_grouped.py``)."""
+    isolated, see ``tests/test_update.py``)."""
     cfg = config(tmp_path_factory.mktemp("pair"), dist="tanh_normal")
     assert execute(cfg, [0, 1]) == 0
     return cfg

@@ -8,9 +8,6 @@ distributions and special functions, closed-form Beta moments, and TensorFlow's
 
 from __future__ import annotations
 
-import os
-import subprocess
-import sys
 from pathlib import Path
 
 import mpmath as mp
@@ -22,6 +19,7 @@ import torch
 
 from distributions import gamma_ad
 from distributions.beta import SAMPLE_EPS, BetaAD, InvalidConcentrationError
+from tests.helpers import run_python
 
 ROOT = Path(__file__).resolve().parent.parent
 IMPLS = ["numba", "torch"]
@@ -138,11 +136,7 @@ def test_import_does_not_load_tensorflow() -> None:
         "assert not bad, bad\n"
         "print('ok')\n"
     )
-    env = {**os.environ, "PYTHONPATH": str(ROOT)}
-    out = subprocess.run(
-        [sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, env=env
-    )
-    assert out.returncode == 0 and "ok" in out.stdout, out.stderr[-2000:]
+    run_python(code)
 
 
 @pytest.mark.parametrize("impl", IMPLS)

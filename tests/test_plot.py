@@ -427,16 +427,16 @@ def test_partial_missing_malformed_runs_warn_but_do_not_crash(tmp_path: Path) ->
     assert "seed 0 ends at env_step 30000" in notes
 
     # the same through the CLI: rc 0, warnings on stderr and in notes.txt
-    proc = subprocess.run(
-        [sys.executable, str(REPO / "plot.py"), "--root", str(root), "--no-aggregate"],
-        check=False,
-        capture_output=True,
-        text=True,
-        timeout=120,
-    )
+    proc = run_plot(root)
     assert proc.returncode == 0, proc.stderr
     assert "plot.py: warning: Hopper-v4/beta_omt/seed_0: malformed" in proc.stderr
     assert "warning: " in (root / "figures" / "notes.txt").read_text()
+
+
+def run_plot(root: Path, cwd: Path | None = None) -> subprocess.CompletedProcess:
+    """``plot.py --root ROOT --no-aggregate`` in a subprocess (text output)."""
+    cmd = [sys.executable, str(REPO / "plot.py"), "--root", str(root), "--no-aggregate"]
+    return subprocess.run(cmd, check=False, capture_output=True, text=True, timeout=120, cwd=cwd)
 
 
 def test_missing_or_empty_root_does_not_crash(tmp_path: Path) -> None:
@@ -461,14 +461,7 @@ def test_cli_root_not_a_directory_exits_2_with_one_line(tmp_path: Path, kind: st
     root = tmp_path / "nope"
     if kind == "file":
         root.write_text("not a run tree\n")
-    proc = subprocess.run(
-        [sys.executable, str(REPO / "plot.py"), "--root", str(root), "--no-aggregate"],
-        check=False,
-        capture_output=True,
-        text=True,
-        timeout=120,
-        cwd=tmp_path,
-    )
+    proc = run_plot(root, cwd=tmp_path)
     assert proc.returncode == 2, (proc.returncode, proc.stderr)
     lines = proc.stderr.splitlines()
     assert len(lines) == 1 and lines[0].startswith("plot.py: error: --root "), proc.stderr
