@@ -227,6 +227,30 @@ def _value_in(extra: Sequence[str], flag: str) -> str | None:
     return value
 
 
+def _resolve_precision(
+    extra: list[str], threads: int, parser: argparse.ArgumentParser
+) -> tuple[str, list[str]]:
+    """``--precision`` after ``--``, decided once for the sweep (its runs' directories depend
+    on it): ``auto`` becomes what the hardware probe picks, and ``bf16`` where it would be
+    slower is a one-line error (``harness.machine.resolve_precision``)."""
+    requested = _value_in(extra, "--precision") or "fp32"
+    if requested == "fp32":
+        return "fp32", extra
+    from harness.config import resolve_device
+    from harness.machine import PrecisionError, resolve_precision
+
+    device = resolve_device(_value_in(extra, "--device") or "auto")
+    try:
+        precision, _ = resolve_precision(requested, device, threads)
+    except (PrecisionError, ValueError) as exc:
+        parser.error(str(exc))
+    kept = [a for a in extra if not a.startswith("--precision=")]
+    while "--precision" in kept:
+        at = kept.index("--precision")
+        del kept[at : at + 2]
+    return precision, [*kept, "--precision", precision]
+
+
 def _threads_in(extra: Sequence[str]) -> int | None:
     """The ``--threads K`` value in pass-through arguments, if any."""
     value = _value_in(extra, "--threads")
@@ -305,7 +329,7 @@ def plan(
         spec = members[0]
         cmd = [*base_cmd, *spec.train_args(), "--logdir", str(root)]
         log = spec.log_path(root)
-        if len(seeds) > 1 or spec.precision != "fp32":  # bf16 runs only as groups
+        if len(seeds) > 1:
             at = cmd.index("--seed")
             cmd[at : at + 2] = ["--seeds", *map(str, seeds)]
             log = log.with_name(f"{spec.task}_{spec.variant}_seeds{'-'.join(map(str, seeds))}.log")
@@ -647,7 +671,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     root = Path(args.logdir).resolve()
     specs = expand_grid(args.tasks, args.dists, args.seeds, args.ablation, args.ablations)
-    precision = _value_in(extra, "--precision") or "fp32"
+    precision, extra = _resolve_precision(extra, threads, parser)
     if precision != "fp32":
         specs = [dataclasses.replace(s, precision=precision) for s in specs]
     runs, jobs = plan(specs, root, train_command(args.train_cmd), threads, extra, args.group_size)

@@ -421,18 +421,30 @@ def test_grouped_bad_input_fails_every_member(tmp_path: Path, stub_env: dict[str
 
 
 def test_bf16_runs_have_their_own_variant(tmp_path: Path, stub_env: dict[str, str]) -> None:
-    """``-- --precision bf16``: runs live in ``{dist}-bf16`` (as mujoco_sac.py names them) and
-    go as groups even one seed at a time (the trainer takes bf16 with --seeds only)."""
+    """``-- --precision bf16`` (the hardware probe faked fast): runs live in ``{dist}-bf16``
+    (as mujoco_sac.py names them); ``auto`` is decided once by the sweep and passed on as
+    what it chose; where bf16 would be slower the sweep exits 2 with one line."""
     exp = tmp_path / "exp"
     done = exp / "Hopper-v4" / "beta_omt-bf16" / "seed_0"
     done.mkdir(parents=True)
     (done / "result.json").write_text(json.dumps({"status": "finished"}))
     grid = ["--tasks", "Hopper-v4", "--dists", "beta_omt", "--seeds", "0", "1", "--dry-run"]
     grid += ["--logdir", str(exp), "--group-size", "1"]
-    proc = run_all([*grid, "--", "--precision", "bf16"], stub_env, tmp_path)
-    assert "# skip Hopper-v4/beta_omt-bf16/seed_0: finished" in proc.stdout
-    (cmd,) = commands(proc.stdout)
-    assert cmd[cmd.index("--seeds") + 1 :][:2] == ["1", "--logdir"]
+    for precision in ("bf16", "auto"):
+        env = {**stub_env, "SACBETA_FAKE_BF16": "native"}
+        proc = run_all([*grid, "--", "--precision", precision], env, tmp_path)
+        assert "# skip Hopper-v4/beta_omt-bf16/seed_0: finished" in proc.stdout
+        (cmd,) = commands(proc.stdout)
+        assert cmd[cmd.index("--seed") + 1] == "1"
+        assert cmd[cmd.index("--precision") + 1] == "bf16" and cmd.count("--precision") == 1
+    slow = {**stub_env, "SACBETA_FAKE_BF16": "slow"}
+    proc = run_all([*grid, "--", "--precision", "bf16"], slow, tmp_path)
+    assert proc.returncode == 2 and len(proc.stderr.strip().splitlines()) == 1, proc.stderr
+    assert "would be slower" in proc.stderr
+    proc = run_all([*grid, "--", "--precision", "auto"], slow, tmp_path)
+    cmds = commands(proc.stdout)
+    assert len(cmds) == 2 and "beta_omt-bf16" not in proc.stdout
+    assert all(cmd[cmd.index("--precision") + 1] == "fp32" for cmd in cmds)
 
 
 def test_only_diverged_is_not_a_failure(tmp_path: Path, stub_env: dict[str, str]) -> None:
