@@ -129,6 +129,24 @@ def test_unreadable_and_mismatched_checkpoints_exit_2(tmp_path: Path) -> None:
     assert (d / "progress.csv").read_bytes() == before  # nothing overwritten
 
 
+def test_reference_path_resumes_through_the_same_checkpoints(tmp_path: Path) -> None:
+    """``--reference-update`` killed mid-checkpoint resumes from the previous one (the shared
+    checkpoint format and refusals); the engine refuses the other path's checkpoint."""
+    d = _dir(tmp_path)
+    args = [*TINY, "--reference-update", "--logdir", str(tmp_path)]
+    assert run_cli(*args, env={FAULT_ENV: "3"}).returncode == -signal.SIGKILL
+    other = run_cli(*TINY, "--logdir", str(tmp_path), "--resume")
+    assert other.returncode == 2 and "written by the reference path" in other.stderr
+    proc = run_cli(*args, "--resume")
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    rows = read_progress(d / "progress.csv")
+    assert [int(r["env_step"]) for r in rows] == [200, 400, 600]
+    result = json.loads((d / "result.json").read_text())
+    assert result["status"] == "finished" and result["last_step"] == 600
+    assert json.loads((d / "config.json").read_text())["reference_update"] is True
+    assert not (d / "checkpoint.pt").exists() and not (d / "buffer").exists()
+
+
 def test_finished_run_drops_its_buffer_unless_kept(tmp_path: Path, reference: Path) -> None:
     """A finished run keeps weights, progress, result, config and events only; continuing it
     to more steps is refused with one line. With ``--keep-buffer`` it continues."""
