@@ -123,7 +123,9 @@ def test_real_probe_is_bounded_and_leaves_no_trace(real: None) -> None:
     start = time.perf_counter()
     probe = probe_bf16()
     elapsed = time.perf_counter() - start
-    assert elapsed < 1.5, f"the bf16 probe took {elapsed:.2f} s"
+    # time-boxed (about 0.15 s alone on a 2-core EPYC, where bf16 runs at 0.02x fp32); the
+    # bound leaves room for a loaded machine, and is the CLI's 5 s budget for a refusal
+    assert elapsed < 5.0, f"the bf16 probe took {elapsed:.2f} s"
     assert torch.get_num_threads() == threads
     assert torch.equal(torch.get_rng_state(), rng)
     assert probe.fake is None and probe.device == "cpu" and probe.threads == 1
