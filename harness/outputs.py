@@ -421,10 +421,11 @@ def prepare(cfg: Config, seeds: Sequence[int], engine: str) -> dict[str, Any] | 
         return _continuation(cfg, seeds, path, engine)
     if os.path.exists(path):
         return _load_matching(path, seeds, cfg, engine)
-    for d in dirs[1:]:  # the checkpoint of a group listed in another order
-        if os.path.exists(os.path.join(d, CHECKPOINT)):
-            other = ckpt.load(os.path.join(d, CHECKPOINT))["seeds"]
-            raise UsageError(f"{d} holds the checkpoint of --seeds {other}; resume that group")
+    for d in dirs:  # a run of another group (or of this one in another order)
+        other = _recorded_group(d)
+        if other and other != list(seeds) and os.path.exists(checkpoint_path(cfg, other)):
+            flags = " ".join(map(str, other))
+            raise UsageError(f"run {d} belongs to the group --seeds {flags}; resume that group")
     for d, finished in zip(dirs, done):
         if finished:
             raise UsageError(
@@ -432,6 +433,16 @@ def prepare(cfg: Config, seeds: Sequence[int], engine: str) -> dict[str, Any] | 
                 "resume; leave its seed out or pass --overwrite"
             )
     return None
+
+
+def _recorded_group(run_dir: str) -> list[int] | None:
+    """The seeds ``config.json`` of ``run_dir`` records as its group, if any."""
+    path = os.path.join(run_dir, "config.json")
+    try:
+        group = read_json(path).get("group") if os.path.exists(path) else None
+    except (OSError, ValueError, AttributeError):
+        return None
+    return group if isinstance(group, list) and all(type(s) is int for s in group) else None
 
 
 def _load_matching(path: str, seeds: Sequence[int], cfg: Config, engine: str) -> dict[str, Any]:

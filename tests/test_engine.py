@@ -419,8 +419,9 @@ def test_kill_mid_checkpoint_then_resume_completes_every_member(tmp_path: Path) 
         assert len(list((run_dir(cfg, seed) / "buffer").glob("chunk_*.pt"))) == 3
     with pytest.raises(UsageError, match="--resume"):
         execute(cfg, [0, 1])
-    with pytest.raises(UsageError, match="seeds"):
-        execute(dataclasses.replace(cfg, resume=True), [1, 0])
+    for other in ([1, 0], [1]):  # another order, or one member alone
+        with pytest.raises(UsageError, match="belongs to the group --seeds 0 1"):
+            execute(dataclasses.replace(cfg, resume=True), other)
     with pytest.raises(CheckpointError, match="noise"):
         execute(dataclasses.replace(cfg, resume=True), [0, 1], noise="shared")
     assert execute(dataclasses.replace(cfg, resume=True), [0, 1]) == 0
