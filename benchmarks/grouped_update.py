@@ -70,19 +70,21 @@ def spaces_only() -> EnvBundle:
     return EnvBundle(None, None, obs, act, "none")
 
 
-def random_buffer(n: int, seed: int = 0) -> ReplayBuffer:
+def random_buffer(
+    n: int, seed: int = 0, obs_dim: int = OBS_DIM, act_dim: int = ACT_DIM
+) -> ReplayBuffer:
     """``n`` random transitions (Gaussian observations and rewards, uniform actions, 1 % ends)."""
     rng = np.random.default_rng(seed)
     buffer = ReplayBuffer(n)
     for _ in range(n):
         end = bool(rng.random() < 0.01)
         batch = Batch(
-            obs=rng.normal(size=OBS_DIM),
-            act=rng.uniform(-1, 1, ACT_DIM),
+            obs=rng.normal(size=obs_dim),
+            act=rng.uniform(-1, 1, act_dim),
             rew=float(rng.normal()),
             terminated=end,
             truncated=False,
-            obs_next=rng.normal(size=OBS_DIM),
+            obs_next=rng.normal(size=obs_dim),
         )
         buffer.add(batch)
     return buffer

@@ -13,9 +13,10 @@ from dataclasses import asdict, dataclass, field
 from decimal import Decimal, InvalidOperation
 from typing import Any
 
+import paper_results as paper
 from harness.cli import OneLineParser
 
-PAPER_TASKS = ("Ant-v4", "HalfCheetah-v4", "Hopper-v4", "Walker2d-v4")
+PAPER_TASKS, PAPER_DISTS = paper.TASKS, paper.DISTS
 
 
 class UsageError(ValueError):
@@ -91,7 +92,6 @@ class Config:
 #: ``--precision`` values: the update's hidden layers in float32 or bfloat16; ``auto`` picks
 #: bf16 where the hardware probe (:func:`harness.machine.resolve_precision`) says it pays.
 PRECISIONS = ("fp32", "bf16", "auto")
-PAPER_DISTS = ("beta_ad", "beta_omt", "normal", "tanh_normal")
 
 SEED_MAX = 2**31 - 2
 """Largest ``--seed``: EnvPool takes int32 seeds and the test envs get ``seed + 1``."""

@@ -61,7 +61,7 @@ from torch import nn
 from harness import checkpoint as ckpt
 from harness import outputs
 from harness.config import Config, resolve_device, resolve_threads
-from harness.envs import EnvBundle, make_envs
+from harness.envs import EnvBundle, action_spaces, make_envs
 from harness.exits import EXIT_DIVERGED, EXIT_OK
 from harness.outputs import RunRecord
 from harness.policy import (
@@ -120,8 +120,7 @@ class Member:
     @property
     def spaces(self) -> list[Any]:
         """The train env's action space(s) the warm-up samples from."""
-        spaces = self.envs.train.action_space
-        return list(spaces) if isinstance(spaces, list) else [spaces]
+        return action_spaces(self.envs.train)
 
 
 def build_member(index: int, cfg: Config, seeds: list[int], device: torch.device) -> Member:
@@ -490,12 +489,7 @@ class Engine:
     def _refill(self, members: list[Member]) -> None:
         """Refill the listed members' buffers with draws from their current policies (not
         counted in ``env_step``)."""
-        n = outputs.refill_size(self.cfg)
-        print(
-            f"resume: replay buffer not checkpointed; refilling {n} steps with the current "
-            "policy (not counted in env_step)",
-            flush=True,
-        )
+        n = outputs.announce_refill(self.cfg)
         for _ in range(n):
             acts, _ = self._actions()
             for m in members:

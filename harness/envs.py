@@ -75,8 +75,13 @@ def spaces_only(task: str) -> EnvBundle:
     return EnvBundle(None, None, *probe_spaces(task), "none")
 
 
+def action_spaces(envs: Any) -> list[Any]:
+    """The action space(s) of a vector env, which Tianshou samples the warm-up from."""
+    spaces = envs.action_space
+    return list(spaces) if isinstance(spaces, list) else [spaces]
+
+
 def seed_action_spaces(envs: Any, seed: int) -> None:
     """Seed the action space(s) Tianshou samples the uniform-random warm-up from."""
-    spaces = envs.action_space
-    for i, space in enumerate(spaces if isinstance(spaces, list) else [spaces]):
+    for i, space in enumerate(action_spaces(envs)):
         space.seed(seed + i)

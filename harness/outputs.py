@@ -346,8 +346,11 @@ class RunRecord:
         return refill
 
     def log_training(self, stats: Any, env_step: int) -> None:
-        if self.logger is not None:
-            self.logger.log_training_data(dataclasses.asdict(stats), env_step)
+        """A collection's ``train/`` scalars; the stats are converted only when the logger's
+        interval is due (it would drop them otherwise), not on every env step."""
+        logger = self.logger
+        if logger is not None and env_step - logger.last_log_training_step >= LOG_INTERVAL:
+            logger.log_training_data(dataclasses.asdict(stats), env_step)
 
     def log_update(self, stats: dict[str, float | None], env_step: int) -> None:
         self.last_stats = stats
@@ -383,10 +386,16 @@ def checkpoint_state(
     }
 
 
-def refill_size(cfg: Config) -> int:
+def announce_refill(cfg: Config) -> int:
     """Steps drawn from pi to refill a buffer the checkpoint did not keep (not counted in
-    ``env_step``): the warm-up's size, or one mini-batch without a warm-up."""
-    return min(cfg.start_steps or cfg.batch_size, cfg.buffer_size)
+    ``env_step``): the warm-up's size, or one mini-batch without a warm-up; says so."""
+    n = min(cfg.start_steps or cfg.batch_size, cfg.buffer_size)
+    print(
+        f"resume: replay buffer not checkpointed; refilling {n} steps with the current "
+        "policy (not counted in env_step)",
+        flush=True,
+    )
+    return n
 
 
 # ----------------------------------------------------------------------------- directories

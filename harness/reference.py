@@ -34,7 +34,7 @@ from distributions import NonFiniteGradientError
 from harness import checkpoint as ckpt
 from harness import outputs
 from harness.config import Config, resolve_device, resolve_threads
-from harness.envs import make_envs
+from harness.envs import action_spaces, make_envs
 from harness.exits import EXIT_DIVERGED, EXIT_OK
 from harness.outputs import LOSS_COLUMNS, RunRecord
 from harness.policy import NonFiniteParameterError, build_algorithm
@@ -137,8 +137,7 @@ class ReferenceRun:
 
     @property
     def spaces(self) -> list[Any]:
-        spaces = self.envs.train.action_space
-        return list(spaces) if isinstance(spaces, list) else [spaces]
+        return action_spaces(self.envs.train)
 
     def wall(self) -> float:
         return self.wall_offset + time.time() - self.t0
@@ -253,7 +252,7 @@ class ReferenceRun:
         self.train_collector.reset(reset_buffer=False)
         set_rng_state(state["rng"])
         if refill:
-            self.refill(outputs.refill_size(self.cfg))
+            self.refill(outputs.announce_refill(self.cfg))
         trainer.start(c["env_step"], c["epoch"], c["update_step"], self.record.best)
         print(f"resumed {self.record.dir} at env step {c['env_step']} (epoch {c['epoch']})")
         return trainer
@@ -261,11 +260,6 @@ class ReferenceRun:
     def refill(self, n: int) -> None:
         """Refill the buffer with ``n`` steps drawn from pi (as training collects; not
         counted in ``env_step``)."""
-        print(
-            f"resume: replay buffer not checkpointed; refilling {n} steps with the current "
-            "policy (not counted in env_step)",
-            flush=True,
-        )
         with policy_within_training_step(self.algo.policy):
             self.train_collector.collect(n_step=n)
         self.record.refill_steps += n

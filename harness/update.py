@@ -622,15 +622,17 @@ class GroupedSAC(nn.Module):
         A member that fails samples from raw outputs 0 instead (its values are discarded:
         such a member is frozen).
         """
-        spec = self.spec
+        spec, shared = self.spec, self.noise == "shared"
         ok = torch.ones(self.k, dtype=torch.bool, device=raw1.device)
+        base = spec.distribution(raw1, raw2) if check or shared else None
         if check:
-            ok = finite_parameters(spec.distribution(raw1, raw2))
+            ok = finite_parameters(base)
             if not bool(ok.all()):
                 raw1, raw2 = _neutral(raw1, ok), _neutral(raw2, ok)
-        if self.noise == "shared":
+                base = spec.distribution(raw1, raw2)
+        if shared:
             try:
-                act, log_prob = sample_actions(spec, spec.distribution(raw1, raw2))
+                act, log_prob = sample_actions(spec, base)
                 return act, log_prob, ok
             except NonFiniteGradientError:
                 pass  # find the failing members one by one (global stream)

@@ -23,7 +23,12 @@ SCRIPT = ROOT / "benchmarks" / "throughput.py"
 
 
 def _load_benchmark() -> Any:
-    spec = importlib.util.spec_from_file_location("throughput_bench", SCRIPT)
+    return _load(SCRIPT)
+
+
+def _load(script: Path) -> Any:
+    """A benchmark script as a module."""
+    spec = importlib.util.spec_from_file_location(f"bench_{script.stem}", script)
     assert spec is not None and spec.loader is not None
     mod = importlib.util.module_from_spec(spec)
     sys.modules[spec.name] = mod  # dataclasses look their module up
@@ -90,7 +95,6 @@ def test_run_step_macs_matches_flop_counter() -> None:
     ``GroupedSAC.update`` (K = 1) and one collection forward, uneven widths, auto alpha."""
     import gymnasium as gym
     import torch
-    from tianshou.data import Batch, ReplayBuffer
     from torch.utils.flop_counter import FlopCounterMode
 
     from harness.config import Config
@@ -108,18 +112,9 @@ def test_run_step_macs_matches_flop_counter() -> None:
     algo = build_algorithm(cfg, EnvBundle(None, None, obs, act, "none"), torch.device("cpu"))
     group = GroupedSAC([algo], noise="shared")
     rng = np.random.default_rng(0)
-    buffer = ReplayBuffer(200)
-    for _ in range(100):
-        buffer.add(
-            Batch(
-                obs=rng.normal(size=obs_dim),
-                act=rng.uniform(-1, 1, act_dim),
-                rew=float(rng.normal()),
-                terminated=False,
-                truncated=False,
-                obs_next=rng.normal(size=obs_dim),
-            )
-        )
+    buffer = _load(ROOT / "benchmarks" / "grouped_update.py").random_buffer(
+        100, 0, obs_dim, act_dim
+    )
     minibatch = gather_batch([buffer], [rng.integers(0, 100, batch)], torch.device("cpu"))
     with FlopCounterMode(display=False) as counter:
         group.update(minibatch)
