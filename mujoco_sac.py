@@ -6,7 +6,7 @@
 
 Defaults are the paper's Table 3; ``python mujoco_sac.py --help`` lists every flag. Exit codes
 (``harness.exits``): 0 finished, 2 bad input (one-line message), 3 diverged (NaN/inf;
-``result.json`` says where). The arguments are checked before torch, Tianshou or TensorFlow
+``result.json`` says where). The flags are parsed before torch, Tianshou or TensorFlow
 load.
 """
 
