@@ -1,0 +1,132 @@
+"""Lean collection (``harness.collect.StepCollector``) against Tianshou's ``Collector``.
+
+Both are fed the same actions -- a uniform-random warm-up from the same seeded action space,
+then the same policy-space actions -- on envs built with the same seed; they must store the
+same transitions (every key of the buffer, ``info`` included, same dtypes), count the same
+episodes with the same returns and lengths, and leave the same next observation. Episodes
+end by termination (Hopper falls) and by truncation (a short time limit).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from tianshou.data import Batch, Collector, ReplayBuffer
+
+from harness.collect import StepCollector
+from harness.config import Config
+from harness.engine import FedPolicy
+from harness.envs import envpool_available, make_envs, seed_action_spaces
+from harness.policy import build_algorithm
+from harness.seeding import seed_everything
+
+STEPS, WARMUP = 700, 300
+
+
+def leaves(batch: Batch, prefix: str = "") -> dict[str, np.ndarray]:
+    """Every array of a (nested) Batch by its dotted key."""
+    out: dict[str, np.ndarray] = {}
+    for key in batch.get_keys():
+        value = batch[key]
+        if isinstance(value, Batch):
+            out.update(leaves(value, f"{prefix}{key}."))
+        else:
+            out[prefix + key] = value
+    return out
+
+
+def short_limit(task: str, backend: str, seed: int) -> Any:
+    """A one-env training env of ``task`` whose episodes are cut at 40 steps."""
+    if backend == "envpool":
+        import envpool
+
+        return envpool.make_gymnasium(task, num_envs=1, seed=seed, max_episode_steps=40)
+    from tianshou.env import DummyVectorEnv
+
+    envs = DummyVectorEnv([lambda: gym.make(task, max_episode_steps=40)])
+    envs.seed(seed)
+    return envs
+
+
+def run_both(backend: str, truncate: bool) -> tuple[Any, Any, Any, Any]:
+    """Tianshou's collector and the step collector, each on its own env and buffer of the
+    same seed, fed the same actions; (collector, its stats, step collector, its stats)."""
+    cfg = Config(task="Hopper-v4", dist="beta_omt", hidden_sizes=[8], envpool=backend == "envpool")
+    results = []
+    for lean in (False, True):
+        seed_everything(0)
+        envs = make_envs(cfg.task, 0, 1, cfg.envpool)
+        if truncate:
+            envs.train = short_limit(cfg.task, envs.backend, 0)
+            seed_action_spaces(envs.train, 0)
+        assert envs.backend == backend
+        algo = build_algorithm(cfg, envs, cfg_device())
+        buffer = ReplayBuffer(500)  # smaller than the run: the ring wraps
+        feed = FedPolicy(algo.policy)
+        actions = np.random.default_rng(1).uniform(-1, 1, size=(STEPS, 1, 3))
+        stats: list[tuple[int, list[float], list[int]]] = []
+        if lean:
+            collector: Any = StepCollector(algo.policy, envs.train, buffer)
+            collector.reset()
+            collector.collect_random(WARMUP)
+            for act in actions:
+                collector.step(act)
+                s = collector.stats()
+                stats.append((s.n_collected_episodes, list(s.returns), list(s.lens)))
+        else:
+            collector = Collector(feed, envs.train, buffer)
+            collector.reset()
+            collector.collect(n_step=WARMUP, random=True)
+            for act in actions:
+                feed.action = act
+                s = collector.collect(n_step=1)
+                stats.append((s.n_collected_episodes, list(s.returns), list(s.lens)))
+        results += [collector, stats]
+    return tuple(results)  # type: ignore[return-value]
+
+
+def cfg_device() -> Any:
+    import torch
+
+    return torch.device("cpu")
+
+
+BACKENDS = ["gymnasium"] + (["envpool"] if envpool_available() else [])
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+@pytest.mark.parametrize("truncate", [False, True], ids=["terminated", "truncated"])
+def test_step_collector_stores_what_tianshou_stores(backend: str, truncate: bool) -> None:
+    ref, ref_stats, lean, lean_stats = run_both(backend, truncate)
+    assert lean_stats == ref_stats
+    episodes = sum(n for n, _, _ in ref_stats)
+    assert episodes >= 5  # episode ends were exercised
+    assert (lean.collect_step, lean.collect_episode) == (ref.collect_step, ref.collect_episode)
+    a, b = ref.buffer, lean.buffer
+    assert (len(a), a._insertion_idx, a._ep_len, a._ep_start_idx) == (
+        len(b),
+        b._insertion_idx,
+        b._ep_len,
+        b._ep_start_idx,
+    )
+    assert a._ep_return == b._ep_return
+    ref_arrays, lean_arrays = leaves(a._meta), leaves(b._meta)
+    assert list(ref_arrays) == list(lean_arrays)  # same keys, same order
+    for key, value in ref_arrays.items():
+        assert lean_arrays[key].dtype == value.dtype, key
+        np.testing.assert_array_equal(lean_arrays[key], value, err_msg=key)
+    np.testing.assert_array_equal(lean.obs, ref._pre_collect_obs_RO)
+    if truncate:
+        assert a.truncated.any()
+    assert a.terminated.any() or truncate
+
+
+def test_step_collector_refuses_several_envs() -> None:
+    from tianshou.env import DummyVectorEnv
+
+    envs = DummyVectorEnv([lambda: gym.make("Pendulum-v1") for _ in range(2)])
+    with pytest.raises(ValueError, match="one env"):
+        StepCollector(None, envs, ReplayBuffer(10))
