@@ -8,12 +8,13 @@ update; everything else is per member (paper protocol, Sec. 4.2 and Table 3):
   space seeded ``seed_k``, test envs ``seed_k + 1``), built after ``seed_everything(seed_k)``
   together with the member's Tianshou ``SAC`` (:func:`harness.policy.build_algorithm`), so
   member k starts from the weights of seed k;
-* **collection**: each member keeps Tianshou's ``Collector`` over its own env and its own
-  ``ReplayBuffer(random_seed=derive_seed(seed_k, "buffer"))``. The 10^4-step warm-up is that
-  collector's ``collect(random=True)`` (uniform actions from the member's seeded action
-  space). After it, each env step draws one stochastic action per member from the group
-  (``GroupedSAC.sample``) and feeds it to the member's collector (:class:`FedPolicy`), so
-  storing, ``terminated``/``truncated``, resets and ``obs_next`` are Tianshou's code;
+* **collection**: each member steps its own env into its own
+  ``ReplayBuffer(random_seed=derive_seed(seed_k, "buffer"))`` with a
+  :class:`harness.collect.StepCollector`, which stores what Tianshou's ``Collector`` stores
+  (same arrays, ``terminated``/``truncated``, resets and ``obs_next``; tested against it)
+  without its per-step ``Batch`` work. The 10^4-step warm-up draws uniform actions from the
+  member's seeded action space, as ``Collector.collect(random=True)``. After it, each env
+  step draws one stochastic action per member from the group (``GroupedSAC.sample``);
 * **updates**: ``updates_per_step`` per env step; each running member draws its own indices
   (``buffer.sample_indices``, its own generator) and the K mini-batches go through one
   ``GroupedSAC.update``;
@@ -56,10 +57,10 @@ import torch
 from tianshou.algorithm import SAC
 from tianshou.data import Batch, ReplayBuffer
 from tianshou.data.stats import InfoStats, TimingStats
-from torch import nn
 
 from harness import checkpoint as ckpt
 from harness import outputs
+from harness.collect import StepCollector
 from harness.config import Config, resolve_device, resolve_threads
 from harness.envs import EnvBundle, action_spaces, make_envs
 from harness.exits import EXIT_DIVERGED, EXIT_OK
@@ -77,29 +78,6 @@ ENGINE = "grouped"
 """The ``engine`` a checkpoint of this module records (:func:`outputs.prepare` checks it)."""
 
 
-class FedPolicy(nn.Module):
-    """The policy a member's training collector calls: it returns the action the group drew
-    for this member (:attr:`action`, ``[1, A]`` in the policy's output space) and maps actions
-    with the member's own policy (scaling/bounding; the inverse for the random warm-up)."""
-
-    def __init__(self, policy: Any) -> None:
-        super().__init__()
-        self.__dict__["member"] = policy  # not a submodule: train() must not reach it
-        self.action: np.ndarray | None = None
-
-    def forward(self, batch: Any, state: Any = None, **kwargs: Any) -> Batch:
-        if self.action is None:
-            raise RuntimeError("FedPolicy called without an action from the group")
-        act, self.action = self.action, None
-        return Batch(act=act, state=None)
-
-    def map_action(self, act: Any) -> np.ndarray:
-        return self.member.map_action(act)
-
-    def map_action_inverse(self, act: Any) -> np.ndarray:
-        return self.member.map_action_inverse(act)
-
-
 @dataclass
 class Member:
     """One run of the group: its record (files, bookkeeping) and Tianshou objects."""
@@ -109,8 +87,7 @@ class Member:
     envs: EnvBundle
     algo: SAC
     buffer: ReplayBuffer
-    feed: FedPolicy
-    train_collector: NoGradCollector
+    train_collector: StepCollector
     test_collector: NoGradCollector
 
     @property
@@ -130,15 +107,13 @@ def build_member(index: int, cfg: Config, seeds: list[int], device: torch.device
     envs = make_envs(cfg.task, cfg.seed, min(cfg.test_episodes, 10), cfg.envpool)
     algo = build_algorithm(cfg, envs, device)
     buffer = ReplayBuffer(cfg.buffer_size, random_seed=derive_seed(cfg.seed, "buffer"))
-    feed = FedPolicy(algo.policy)
     return Member(
         index=index,
         record=RunRecord(cfg, seeds),
         envs=envs,
         algo=algo,
         buffer=buffer,
-        feed=feed,
-        train_collector=NoGradCollector(feed, envs.train, buffer),
+        train_collector=StepCollector(algo.policy, envs.train, buffer),
         test_collector=evaluation_collector(algo, envs.test),
     )
 
@@ -253,8 +228,7 @@ class Engine:
         for m in self.members:
             m.record.progress.rewrite([])
             m.train_collector.reset()
-            if cfg.start_steps > 0:  # Tianshou refuses n_step=0
-                m.train_collector.collect(n_step=cfg.start_steps, random=True)
+            m.train_collector.collect_random(cfg.start_steps)
             m.record.added = cfg.start_steps
         self.env_step = cfg.start_steps
         for m in self.members:
@@ -323,18 +297,17 @@ class Engine:
     @staticmethod
     def _last_obs(m: Member) -> np.ndarray:
         """The observation member ``m`` acts on next (zeros for a stopped member)."""
-        obs = m.train_collector._pre_collect_obs_RO
+        obs = m.train_collector.obs
         if m.running and obs is not None:
             return obs
         return np.zeros((1, *m.envs.observation_space.shape))
 
     def _collect(self, m: Member, act: np.ndarray) -> None:
-        """Step member ``m``'s env with ``act`` through its collector; check the transition."""
+        """Step member ``m``'s env with ``act`` into its buffer; check the transition."""
         start = m.buffer._insertion_idx
-        m.feed.action = act
-        stats = m.train_collector.collect(n_step=1)
+        m.train_collector.step(act)
         m.record.added += 1
-        m.record.log_training(stats, self.env_step + 1)
+        m.record.log_training(m.train_collector.stats, self.env_step + 1)
         if self._new_data_has_null(m, start):
             self._diverge(m, f"Encountered NaNs in buffer after {self.env_step} steps")
 
@@ -493,8 +466,7 @@ class Engine:
         for _ in range(n):
             acts, _ = self._actions()
             for m in members:
-                m.feed.action = acts[m.index]
-                m.train_collector.collect(n_step=1)
+                m.train_collector.step(acts[m.index])
                 m.record.added += 1
         for m in members:
             m.record.refill_steps += n

@@ -23,7 +23,7 @@ import shutil
 import subprocess
 import sys
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from importlib import metadata
 from typing import Any
@@ -345,12 +345,12 @@ class RunRecord:
         buffer._random_state.set_state(saved["buffer_rng"])
         return refill
 
-    def log_training(self, stats: Any, env_step: int) -> None:
-        """A collection's ``train/`` scalars; the stats are converted only when the logger's
-        interval is due (it would drop them otherwise), not on every env step."""
+    def log_training(self, stats: Callable[[], Any], env_step: int) -> None:
+        """A collection's ``train/`` scalars: ``stats()`` (its ``CollectStats``) is built and
+        converted only when the logger's interval is due (it would drop them otherwise)."""
         logger = self.logger
         if logger is not None and env_step - logger.last_log_training_step >= LOG_INTERVAL:
-            logger.log_training_data(dataclasses.asdict(stats), env_step)
+            logger.log_training_data(dataclasses.asdict(stats()), env_step)
 
     def log_update(self, stats: dict[str, float | None], env_step: int) -> None:
         self.last_stats = stats

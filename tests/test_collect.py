@@ -14,16 +14,37 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 import pytest
+import torch
 from tianshou.data import Batch, Collector, ReplayBuffer
 
 from harness.collect import StepCollector
 from harness.config import Config
-from harness.engine import FedPolicy
 from harness.envs import envpool_available, make_envs, seed_action_spaces
 from harness.policy import build_algorithm
 from harness.seeding import seed_everything
 
 STEPS, WARMUP = 700, 300
+
+
+class FedPolicy(torch.nn.Module):
+    """What Tianshou's collector calls: it returns :attr:`action` and maps actions with the
+    harness policy (scaling, bounding; the inverse for the random warm-up)."""
+
+    def __init__(self, policy: Any) -> None:
+        super().__init__()
+        self.__dict__["member"] = policy  # not a submodule
+        self.action: np.ndarray | None = None
+
+    def forward(self, batch: Any, state: Any = None, **kwargs: Any) -> Batch:
+        assert self.action is not None
+        act, self.action = self.action, None
+        return Batch(act=act, state=None)
+
+    def map_action(self, act: Any) -> np.ndarray:
+        return self.member.map_action(act)
+
+    def map_action_inverse(self, act: Any) -> np.ndarray:
+        return self.member.map_action_inverse(act)
 
 
 def leaves(batch: Batch, prefix: str = "") -> dict[str, np.ndarray]:
@@ -63,7 +84,7 @@ def run_both(backend: str, truncate: bool) -> tuple[Any, Any, Any, Any]:
             envs.train = short_limit(cfg.task, envs.backend, 0)
             seed_action_spaces(envs.train, 0)
         assert envs.backend == backend
-        algo = build_algorithm(cfg, envs, cfg_device())
+        algo = build_algorithm(cfg, envs, torch.device("cpu"))
         buffer = ReplayBuffer(500)  # smaller than the run: the ring wraps
         feed = FedPolicy(algo.policy)
         actions = np.random.default_rng(1).uniform(-1, 1, size=(STEPS, 1, 3))
@@ -86,12 +107,6 @@ def run_both(backend: str, truncate: bool) -> tuple[Any, Any, Any, Any]:
                 stats.append((s.n_collected_episodes, list(s.returns), list(s.lens)))
         results += [collector, stats]
     return tuple(results)  # type: ignore[return-value]
-
-
-def cfg_device() -> Any:
-    import torch
-
-    return torch.device("cpu")
 
 
 BACKENDS = ["gymnasium"] + (["envpool"] if envpool_available() else [])
