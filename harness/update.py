@@ -256,8 +256,67 @@ def _check_wrappers(algo: SAC) -> None:
 # ------------------------------------------------------------------------------ math
 
 
+NARROW = 16
+"""Widths up to this are *narrow*: batched GEMMs whose output has so few columns run far below
+the machine's rate (measured in ``docs/throughput.md``), so :class:`StackedLinear` computes
+those products transposed."""
+
+
+def _t(x: torch.Tensor) -> torch.Tensor:
+    return x.transpose(1, 2)
+
+
+class StackedLinear(torch.autograd.Function):
+    """``x @ weight + bias`` per member (``[K, B, in] x [K, in, out] + [K, 1, out]``) with its
+    own backward, so that each of the three products runs in the layout MKL does fast:
+
+    * forward: ``baddbmm``; for a narrow ``out`` (heads, critic outputs) the transposed
+      product ``(bias^T + weight^T x^T)^T``;
+    * input gradient ``g weight^T``: for ``out = 1`` the broadcast product (a one-term sum is a
+      single multiply); for a narrow ``in`` (the first layers) ``(weight g^T)^T``;
+    * weight gradient ``x^T g``: for a narrow ``out`` ``(g^T x)^T``;
+    * bias gradient: ``g`` summed over the batch, as autograd reduces ``baddbmm``'s.
+
+    Each is the same sum of the same products as ``torch.baddbmm`` and its autograd backward;
+    only the GEMM kernel (and so the order of the additions inside it) differs.
+    """
+
+    @staticmethod
+    def forward(ctx: Any, x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor) -> Any:
+        ctx.save_for_backward(x, weight)
+        if weight.shape[2] <= NARROW:
+            out = torch.baddbmm(_t(bias), _t(weight).contiguous(), _t(x))
+            return _t(out).contiguous()
+        return torch.baddbmm(bias, x, weight)
+
+    @staticmethod
+    def backward(ctx: Any, grad: torch.Tensor) -> Any:
+        x, weight = ctx.saved_tensors
+        fan_in, fan_out = weight.shape[1], weight.shape[2]
+        grad_x = grad_w = grad_b = None
+        if ctx.needs_input_grad[0]:
+            if fan_out == 1:
+                grad_x = grad * _t(weight)
+            elif fan_in <= NARROW:
+                grad_x = _t(torch.bmm(weight, _t(grad)))
+            else:
+                grad_x = torch.bmm(grad, _t(weight))
+        if ctx.needs_input_grad[1]:
+            if fan_out <= NARROW:
+                grad_w = _t(torch.bmm(_t(grad), x))
+            else:
+                grad_w = torch.bmm(_t(x), grad)
+        if ctx.needs_input_grad[2]:
+            grad_b = grad.sum(1, keepdim=True)
+        return grad_x, grad_w, grad_b
+
+
 def stacked_linear(x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor) -> torch.Tensor:
-    """``x @ weight + bias`` per member: ``[K, B, in] x [K, in, out] + [K, 1, out]``."""
+    """``x @ weight + bias`` per member: ``[K, B, in] x [K, in, out] + [K, 1, out]``:
+    :class:`StackedLinear` where a width is narrow, else ``torch.baddbmm`` and its autograd
+    backward (the same products; no Python-level backward)."""
+    if min(weight.shape[1], weight.shape[2]) <= NARROW:
+        return StackedLinear.apply(x, weight, bias)
     return torch.baddbmm(bias, x, weight)
 
 
@@ -279,7 +338,7 @@ def stacked_mlp(
     for i, relu in enumerate(relus):
         w, b = params[2 * i], params[2 * i + 1]
         if hidden_dtype is not None and (i < n - 1 or last_hidden):
-            x = torch.baddbmm(b.to(hidden_dtype), x.to(hidden_dtype), w.to(hidden_dtype))
+            x = stacked_linear(x.to(hidden_dtype), w.to(hidden_dtype), b.to(hidden_dtype))
         else:
             x = stacked_linear(x.float(), w, b)
         if relu:  # in place on the fresh output: same values, one tensor fewer
@@ -486,9 +545,13 @@ class GroupedSAC(nn.Module):
         critic_optims = [a.critic_optim._optim for a in algos]
         critic_optims += [a.critic2_optim._optim for a in algos]
         critic_kw = _adam_kwargs(critic_optims, "critic")
-        if fused:  # --fused-adam: one fused kernel per tensor (last-bit rounding differs)
-            for kw in (actor_kw, critic_kw):
+        for kw in (actor_kw, critic_kw):
+            if fused:  # --fused-adam: one fused kernel per tensor (last-bit rounding differs)
                 kw.update(fused=True, foreach=None)
+            elif kw["foreach"] is None and self.actor[0].device.type == "cpu":
+                # torch's default on the CPU is the per-tensor loop; its foreach form calls the
+                # same per-tensor kernels in one call (bitwise equal, tests/test_update.py)
+                kw["foreach"] = True
         self.actor_optim = torch.optim.Adam(list(self.actor), **actor_kw)
         self.critic_params = [*self.critic1, *self.critic2]
         self.critic_optim = torch.optim.Adam(self.critic_params, **critic_kw)

@@ -517,3 +517,45 @@ def test_precision_is_parsed_and_recorded() -> None:
         parse_command(["--seeds", "0", "1", "--reference-update"])
     with pytest.raises(ValueError, match="unknown precision"):
         GroupedSAC([], precision="fp16")
+
+
+@pytest.mark.parametrize("fan_in,fan_out", [(256, 3), (64, 1), (11, 64), (5, 4), (64, 64)])
+def test_stacked_linear_gradients(fan_in: int, fan_out: int) -> None:
+    """:class:`StackedLinear`'s own backward (every branch: narrow output, output 1, narrow
+    input, wide) against finite differences in float64 (``gradcheck``) and against autograd
+    through ``torch.baddbmm`` in float32."""
+    from harness.update import StackedLinear
+
+    gen = torch.Generator().manual_seed(0)
+
+    def inputs(dtype: torch.dtype, k: int, b: int) -> list[torch.Tensor]:
+        shapes = [(k, b, fan_in), (k, fan_in, fan_out), (k, 1, fan_out)]
+        return [torch.randn(s, generator=gen, dtype=dtype, requires_grad=True) for s in shapes]
+
+    small = inputs(torch.float64, 2, 5)
+    assert torch.autograd.gradcheck(StackedLinear.apply, small)
+    x, w, b = inputs(torch.float32, 3, 32)
+    grad = torch.randn(3, 32, fan_out, generator=gen)
+    mine = torch.autograd.grad(StackedLinear.apply(x, w, b), (x, w, b), grad)
+    out = torch.baddbmm(b, x, w)
+    ref = torch.autograd.grad(out, (x, w, b), grad)
+    torch.testing.assert_close(StackedLinear.apply(x, w, b), out)
+    for m, r in zip(mine, ref, strict=True):
+        torch.testing.assert_close(m, r)
+
+
+def test_foreach_adam_is_the_per_tensor_adam_bitwise() -> None:
+    """The group's Adam runs in torch's foreach form on the CPU; it calls the per-tensor
+    kernels of the loop form (torch's CPU default, Tianshou's), so the bits are the same."""
+    shapes = [(1, 11, 64), (1, 1, 64), (1, 64, 3), (1, 1, 3)]
+    final = []
+    for foreach in (False, True):
+        gen = torch.Generator().manual_seed(0)
+        params = [torch.nn.Parameter(torch.randn(s, generator=gen)) for s in shapes]
+        optim = torch.optim.Adam(params, lr=3e-4, foreach=foreach)
+        for _ in range(20):
+            for p in params:
+                p.grad = torch.randn(p.shape, generator=gen)
+            optim.step()
+        final.append([p.detach().clone() for p in params])
+    assert all(torch.equal(a, b) for a, b in zip(*final, strict=True))
