@@ -422,6 +422,78 @@ def gemm_rate(dtype: str, threads: int, n: int = 256, reps: int = 40, rounds: in
     return n**3 / best
 
 
+def update_products(
+    obs_dim: int, act_dim: int, hidden: list[int]
+) -> list[tuple[int, int, int, int, int]]:
+    """The linear layers of one member's update as ``(in, out, forwards, weight grads, input
+    grads)`` per layer, the counts of :func:`run_step_macs` (both critics listed)."""
+    h = list(hidden)
+    trunk = list(zip([obs_dim, *h[:-1]], h))
+    layers = [(i, o, 2, 1, 0 if n == 0 else 1) for n, (i, o) in enumerate(trunk)]
+    layers += [(h[-1], act_dim, 2, 1, 1)] * 2  # the two heads
+    critic = list(zip([obs_dim + act_dim, *h], [*h, 1]))
+    for _ in range(2):
+        layers += [(i, o, 3, 1, 1 if n == 0 else 2) for n, (i, o) in enumerate(critic)]
+    return layers
+
+
+def _best(fn: Callable[[], Any], reps: int, rounds: int) -> float:
+    for _ in range(3):
+        fn()
+    best = math.inf
+    for _ in range(rounds):
+        t = time.perf_counter()
+        for _ in range(reps):
+            fn()
+        best = min(best, (time.perf_counter() - t) / reps)
+    return best
+
+
+def _layer_times(
+    x: torch.Tensor, w: torch.Tensor, b: torch.Tensor, g: torch.Tensor, reps: int, rounds: int
+) -> tuple[float, float, float]:
+    """Seconds of one stacked layer's forward, weight (and bias) gradient and input gradient
+    through :func:`harness.update.stacked_linear`."""
+    from harness.update import stacked_linear
+
+    with torch.no_grad():
+        t_fwd = _best(lambda: stacked_linear(x, w, b), reps, rounds)
+    ws, bs = w.clone().requires_grad_(), b.clone().requires_grad_()
+    out_w = stacked_linear(x, ws, bs)
+    t_w = _best(lambda: torch.autograd.grad(out_w, (ws, bs), g, retain_graph=True), reps, rounds)
+    xs = x.clone().requires_grad_()
+    out_x = stacked_linear(xs, w, b)
+    t_x = _best(lambda: torch.autograd.grad(out_x, (xs,), g, retain_graph=True), reps, rounds)
+    return t_fwd, t_w, t_x
+
+
+def shape_rate(
+    obs_dim: int,
+    act_dim: int,
+    hidden: list[int],
+    batch: int,
+    members: int,
+    threads: int,
+    reps: int = 10,
+    rounds: int = 5,
+) -> float:
+    """Multiply-adds per second of the update's own products at ``members`` = K: each layer of
+    :func:`update_products` on ``[K, batch, in] x [K, in, out]`` through
+    :func:`harness.update.stacked_linear` (the engine's kernels), its forward, its weight
+    gradient and its input gradient timed apart (best of ``rounds``), summed with the
+    update's counts."""
+    torch.set_num_threads(threads)
+    gen = torch.Generator().manual_seed(0)
+    total_time = total_macs = 0.0
+    for fan_in, fan_out, n_fwd, n_w, n_x in update_products(obs_dim, act_dim, hidden):
+        shapes = [(batch, fan_in), (fan_in, fan_out), (1, fan_out), (batch, fan_out)]
+        x, w, b, g = (torch.randn(members, *sh, generator=gen) for sh in shapes)
+        t_fwd, t_w, t_x = _layer_times(x, w, b, g, reps, rounds)
+        total_time += n_fwd * t_fwd + n_w * t_w + n_x * t_x
+        total_macs += (n_fwd + n_w + n_x) * members * batch * fan_in * fan_out
+    return total_macs / total_time
+
+
 # ----------------------------------------------------------------------------- reporting
 
 
@@ -457,6 +529,7 @@ def summarize(
     skipped: dict[str, str],
     macs: int,
     rates: dict[str, float],
+    shapes: dict[int, float] | None = None,
 ) -> str:
     """The Markdown table of medians, ratios and fractions of the bound, then the bound and
     the skipped variants."""
@@ -494,6 +567,17 @@ def summarize(
         + ". x stock and x K=1 engine: median over repetitions of the ratio of total steps/s "
         "within a repetition.",
     ]
+    if shapes:
+        best = rates["fp32"]
+        out.append(
+            "The update's own products (fp32, the engine's kernels, each layer's forward and "
+            "gradients timed apart): "
+            + ", ".join(
+                f"K = {k} {r / 1e9:.1f} G multiply-adds/s ({r / best:.2f} of the 256^3 rate)"
+                for k, r in shapes.items()
+            )
+            + "."
+        )
     for label, why in skipped.items():
         out.append(f"\nSkipped {label}: {why}")
     return "\n".join(out)
@@ -613,6 +697,10 @@ def main(argv: list[str] | None = None) -> int:
     rows = run_interleaved(variants, s, log=lambda m: print(m, flush=True)) if variants else []
     after = {p: gemm_rate(p, s.threads) for p in precisions}
     rates = {p: max(before[p], after[p]) for p in precisions}
+    shape_k = sorted({v.members for v in variants if v.kind == "engine"} or {1})
+    shapes = {
+        k: shape_rate(obs_dim, act_dim, s.hidden_sizes, s.batch_size, k, s.threads) for k in shape_k
+    }
     load_end = os.getloadavg()
     machine = {
         "cpu": describe_cpu(facts),
@@ -629,7 +717,7 @@ def main(argv: list[str] | None = None) -> int:
         + ", ".join(f"{p} {before[p] / 1e9:.1f}/{after[p] / 1e9:.1f} G" for p in precisions)
         + " multiply-adds/s."
     )
-    summary = summarize(rows, variants, skipped, macs, rates)
+    summary = summarize(rows, variants, skipped, macs, rates, shapes)
     print(f"\n{machine_line(facts)}\n\n{summary}\n\n{loads}", flush=True)
     md = "\n".join([*header, "", summary, "", loads])
     meta = {
@@ -639,6 +727,7 @@ def main(argv: list[str] | None = None) -> int:
         "skipped": skipped,
         "run_step_macs": macs,
         "gemm_macs_per_s": {"before": before, "after": after, "used": rates},
+        "update_shape_macs_per_s": shapes,
         "load_start": load_start,
         "load_end": load_end,
         "command": sys.argv,

@@ -286,7 +286,7 @@ class StackedLinear(torch.autograd.Function):
         ctx.save_for_backward(x, weight)
         if weight.shape[2] <= NARROW:
             out = torch.baddbmm(_t(bias), _t(weight).contiguous(), _t(x))
-            return _t(out).contiguous()
+            return _t(out).clone(memory_format=torch.contiguous_format)  # never a view
         return torch.baddbmm(bias, x, weight)
 
     @staticmethod

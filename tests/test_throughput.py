@@ -88,11 +88,17 @@ def test_run_step_macs_hopper() -> None:
     """282.2 M multiply-adds per run-step: Hopper-v4, 256x256, batch 256."""
     bench = _load_benchmark()
     assert bench.run_step_macs(11, 3, [256, 256], 256) == 282_202_368
+    products = bench.update_products(11, 3, [256, 256])  # what shape_rate times, per layer
+    per_update = sum((f + w + x) * 256 * i * o for i, o, f, w, x in products)
+    assert per_update == 282_202_368 - bench.run_step_macs(11, 3, [256, 256], 0)
 
 
 def test_run_step_macs_matches_flop_counter() -> None:
     """The formula equals torch's count of the engine's matrix products: one
-    ``GroupedSAC.update`` (K = 1) and one collection forward, uneven widths, auto alpha."""
+    ``GroupedSAC.update`` (K = 1) and one collection forward, uneven widths, auto alpha. The
+    input gradients of the critics' one-wide output layers (critic and actor step, both
+    critics: 4 x batch x h_n) are element-wise products in the engine
+    (``harness.update.StackedLinear``), which the counter does not count as matrix work."""
     import gymnasium as gym
     import torch
     from torch.utils.flop_counter import FlopCounterMode
@@ -119,4 +125,6 @@ def test_run_step_macs_matches_flop_counter() -> None:
     with FlopCounterMode(display=False) as counter:
         group.update(minibatch)
         group.actor_raw(torch.zeros(1, 1, obs_dim))
-    assert counter.get_total_flops() == 2 * bench.run_step_macs(obs_dim, act_dim, hidden, batch)
+    elementwise = 4 * batch * hidden[-1]
+    macs = bench.run_step_macs(obs_dim, act_dim, hidden, batch)
+    assert counter.get_total_flops() == 2 * (macs - elementwise)
