@@ -144,6 +144,7 @@ class Settings:
     batch_size: int = 256
     buffer_size: int = 1_000_000
     hidden_sizes: list[int] = field(default_factory=lambda: [256, 256])
+    device: str = "cpu"
 
 
 def config_for(v: Variant, s: Settings, logdir: str) -> Config:
@@ -162,7 +163,7 @@ def config_for(v: Variant, s: Settings, logdir: str) -> Config:
         total_steps=s.warmup + s.burn_in + s.steps,
         epoch_steps=s.steps,
         test_episodes=1,
-        device="cpu",
+        device=s.device,
         threads=s.threads,
         logdir=logdir,
         checkpoint=False,
@@ -211,12 +212,14 @@ def build_stock(s: Settings, envs: Any) -> Any:
         )
         return ContinuousCritic(preprocess_net=net)
 
+    device = torch.device(s.device)
+    actor.to(device)
     return SAC(
         policy=policy,
         policy_optim=AdamOptimizerFactory(lr=d.actor_lr),
-        critic=critic(),
+        critic=critic().to(device),
         critic_optim=AdamOptimizerFactory(lr=d.critic_lr),
-        critic2=critic(),
+        critic2=critic().to(device),
         critic2_optim=AdamOptimizerFactory(lr=d.critic_lr),
         tau=d.tau,
         gamma=d.gamma,
@@ -403,23 +406,22 @@ def run_step_macs(
     return updates * batch * per_sample + actor
 
 
-def gemm_rate(dtype: str, threads: int, n: int = 256, reps: int = 40, rounds: int = 5) -> float:
+def gemm_rate(
+    dtype: str,
+    threads: int,
+    n: int = 256,
+    reps: int = 40,
+    rounds: int = 5,
+    device: str = "cpu",
+) -> float:
     """Multiply-adds per second of an ``n``^3 ``torch.mm`` (the best of ``rounds``)."""
     torch.set_num_threads(threads)
     dt = {"fp32": torch.float32, "bf16": torch.bfloat16}[dtype]
     gen = torch.Generator().manual_seed(0)
-    a = torch.randn(n, n, generator=gen).to(dt)
-    b = torch.randn(n, n, generator=gen).to(dt)
-    best = math.inf
+    a = torch.randn(n, n, generator=gen).to(device=device, dtype=dt)
+    b = torch.randn(n, n, generator=gen).to(device=device, dtype=dt)
     with torch.inference_mode():
-        for _ in range(5):
-            torch.mm(a, b)
-        for _ in range(rounds):
-            t = time.perf_counter()
-            for _ in range(reps):
-                torch.mm(a, b)
-            best = min(best, (time.perf_counter() - t) / reps)
-    return n**3 / best
+        return n**3 / _best(lambda: torch.mm(a, b), reps, rounds)
 
 
 def update_products(
@@ -437,14 +439,23 @@ def update_products(
     return layers
 
 
+def _sync() -> None:
+    if torch.cuda.is_available() and torch.cuda.is_initialized():
+        torch.cuda.synchronize()
+
+
 def _best(fn: Callable[[], Any], reps: int, rounds: int) -> float:
+    """Seconds per call of ``fn``: the best of ``rounds`` means over ``reps`` calls (CUDA
+    work is waited for)."""
     for _ in range(3):
         fn()
     best = math.inf
     for _ in range(rounds):
+        _sync()
         t = time.perf_counter()
         for _ in range(reps):
             fn()
+        _sync()
         best = min(best, (time.perf_counter() - t) / reps)
     return best
 
@@ -476,6 +487,7 @@ def shape_rate(
     threads: int,
     reps: int = 10,
     rounds: int = 5,
+    device: str = "cpu",
 ) -> float:
     """Multiply-adds per second of the update's own products at ``members`` = K: each layer of
     :func:`update_products` on ``[K, batch, in] x [K, in, out]`` through
@@ -487,7 +499,7 @@ def shape_rate(
     total_time = total_macs = 0.0
     for fan_in, fan_out, n_fwd, n_w, n_x in update_products(obs_dim, act_dim, hidden):
         shapes = [(batch, fan_in), (fan_in, fan_out), (1, fan_out), (batch, fan_out)]
-        x, w, b, g = (torch.randn(members, *sh, generator=gen) for sh in shapes)
+        x, w, b, g = (torch.randn(members, *sh, generator=gen).to(device) for sh in shapes)
         t_fwd, t_w, t_x = _layer_times(x, w, b, g, reps, rounds)
         total_time += n_fwd * t_fwd + n_w * t_w + n_x * t_x
         total_macs += (n_fwd + n_w + n_x) * members * batch * fan_in * fan_out
@@ -622,6 +634,7 @@ def build_parser() -> argparse.ArgumentParser:
     a("--buffer-size", type=int, default=d.buffer_size)
     a("--hidden-sizes", type=int, nargs="+", default=d.hidden_sizes)
     a("--out", default=None, help="output prefix (default benchmarks/results/throughput_<time>)")
+    a("--device", default=d.device, help="cpu or cuda (the runs, the GEMM rates)")
     a("--quick", action="store_true", help="smoke test: 32x32 nets, batch 64, 30 steps, 1 repeat")
     return p
 
@@ -651,7 +664,7 @@ def check_variants(
         if v.precision == "bf16":
             if bf16_refusal is None:
                 try:
-                    resolve_precision("bf16", "cpu", threads)
+                    resolve_precision("bf16", s.device, threads)
                     bf16_refusal = ""
                 except PrecisionError as exc:
                     bf16_refusal = str(exc)
@@ -674,7 +687,7 @@ def main(argv: list[str] | None = None) -> int:
     variants, skipped = check_variants([parse_variant(x) for x in ns.variants], s, s.threads)
     if len({v.label for v in variants}) != len(variants):
         raise SystemExit("throughput.py: a variant is listed twice")
-    facts = machine_facts("cpu", s.threads)
+    facts = machine_facts(s.device, s.threads)
     obs_space, act_space = probe_spaces(s.task)
     obs_dim, act_dim = int(math.prod(obs_space.shape)), int(math.prod(act_space.shape))
     macs = run_step_macs(obs_dim, act_dim, s.hidden_sizes, s.batch_size)
@@ -693,13 +706,14 @@ def main(argv: list[str] | None = None) -> int:
     print("\n".join(header), flush=True)
     load_start = os.getloadavg()
     precisions = ["fp32"] + (["bf16"] if any(v.precision == "bf16" for v in variants) else [])
-    before = {p: gemm_rate(p, s.threads) for p in precisions}
+    before = {p: gemm_rate(p, s.threads, device=s.device) for p in precisions}
     rows = run_interleaved(variants, s, log=lambda m: print(m, flush=True)) if variants else []
-    after = {p: gemm_rate(p, s.threads) for p in precisions}
+    after = {p: gemm_rate(p, s.threads, device=s.device) for p in precisions}
     rates = {p: max(before[p], after[p]) for p in precisions}
     shape_k = sorted({v.members for v in variants if v.kind == "engine"} or {1})
     shapes = {
-        k: shape_rate(obs_dim, act_dim, s.hidden_sizes, s.batch_size, k, s.threads) for k in shape_k
+        k: shape_rate(obs_dim, act_dim, s.hidden_sizes, s.batch_size, k, s.threads, device=s.device)
+        for k in shape_k
     }
     load_end = os.getloadavg()
     machine = {

@@ -256,10 +256,12 @@ def _check_wrappers(algo: SAC) -> None:
 # ------------------------------------------------------------------------------ math
 
 
-NARROW = 16
-"""Widths up to this are *narrow*: batched GEMMs whose output has so few columns run far below
-the machine's rate (measured in ``docs/throughput.md``), so :class:`StackedLinear` computes
-those products transposed."""
+NARROW, WIDE = 16, 64
+"""A layer with one width up to ``NARROW`` and the other at least ``WIDE`` (actor heads,
+critic outputs, first layers of the paper's 256-wide networks) goes through
+:class:`StackedLinear`: batched GEMMs whose output has so few columns run far below the
+machine's rate (``docs/throughput.md``). Small layers everywhere (the tests' 16-wide networks)
+are dispatch-bound and stay on ``baddbmm``."""
 
 
 def _t(x: torch.Tensor) -> torch.Tensor:
@@ -315,7 +317,8 @@ def stacked_linear(x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor) ->
     """``x @ weight + bias`` per member: ``[K, B, in] x [K, in, out] + [K, 1, out]``:
     :class:`StackedLinear` where a width is narrow, else ``torch.baddbmm`` and its autograd
     backward (the same products; no Python-level backward)."""
-    if min(weight.shape[1], weight.shape[2]) <= NARROW:
+    fan_in, fan_out = weight.shape[1], weight.shape[2]
+    if min(fan_in, fan_out) <= NARROW and max(fan_in, fan_out) >= WIDE:
         return StackedLinear.apply(x, weight, bias)
     return torch.baddbmm(bias, x, weight)
 

@@ -232,11 +232,14 @@ def assert_rows_close(ref: list[dict[str, str]], mine: list[dict[str, str]]) -> 
                                        atol=tolerance(n), err_msg=key)  # fmt: skip
 
 
-def assert_scalars_close(ref: dict, mine: dict) -> None:
+def assert_scalars_close(ref: dict, mine: dict, updates: int) -> None:
+    """Each TensorBoard scalar within the rounding of the updates behind it: its env step
+    (one update per step, at most ``updates``), or all ``updates`` for the ``info/`` tags,
+    whose step axis is the epoch."""
     assert ref.keys() == mine.keys()
     for tag in ref:
         assert [s for s, _ in ref[tag]] == [s for s, _ in mine[tag]], tag
-        n = max(s for s, _ in ref[tag])
+        n = updates if tag.startswith("info/") else min(max(s for s, _ in ref[tag]), updates)
         a, b = [v for _, v in ref[tag]], [v for _, v in mine[tag]]
         np.testing.assert_allclose(b, a, rtol=tolerance(n), atol=tolerance(n), err_msg=tag)
 
@@ -282,7 +285,7 @@ def test_members_match_their_reference_runs(
             read_progress(d_ref / "progress.csv"), read_progress(d_group / "progress.csv")
         )
         assert_scalars_close(
-            untimed(tensorboard_scalars(d_ref)), untimed(tensorboard_scalars(d_group))
+            untimed(tensorboard_scalars(d_ref)), untimed(tensorboard_scalars(d_group)), len(a)
         )
         for name in ("policy_final.pt", "policy_best.pt"):
             x = torch.load(d_ref / name, weights_only=False)["policy"]
