@@ -24,7 +24,8 @@ Tianshou's ``SAC.update`` computes (paper, Sec. 2, Eqs. 1-3; Table 3):
 * Polyak: ``tgt <- tau * src + (1 - tau) * tgt`` with Tianshou's rounding (three
   ``_foreach`` calls).
 
-Exactness. The arithmetic is Tianshou's, op for op, but a batched product is not the kernel
+Exactness. The arithmetic is Tianshou's, op for op, but a batched product
+(:class:`StackedLinear`, whose layout depends on the layer's shape) is not the kernel
 ``F.linear`` calls, and which kernels run depends on the CPU (MKL/oneDNN dispatch on AVX2,
 AVX-512, AMX). Results therefore equal Tianshou's ``SAC.update`` (``--reference-update``) to
 float32 rounding, not bit for bit, and a member of a K-group equals its group of one to

@@ -1,0 +1,91 @@
+#!/usr/bin/env python
+"""Where one engine update's time goes: ``torch.profiler`` over ``GroupedSAC.update``.
+
+    python benchmarks/profile_update.py                  # K = 1 and 5, beta_omt, Hopper, 256x256
+    python benchmarks/profile_update.py --ks 1 --dist tanh_normal --updates 100
+
+Builds the engine as ``mujoco_sac.py --seeds`` does (``--warmup`` uniform-random steps per
+member), gathers one mini-batch per member and profiles ``--updates`` updates on it after 20
+untimed ones (one torch thread). Prints, per K, the machine line and a Markdown table of the
+operators with the most self CPU time per update, and the share of the matrix products
+(``bmm``, ``baddbmm``, ``mm``, ``addmm``). The profiler adds its own cost per operator, so the
+shares matter more than the milliseconds; ``benchmarks/throughput.py`` gives the speed.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import tempfile
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+if str(ROOT) not in sys.path:
+    sys.path.insert(0, str(ROOT))
+os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "3")
+
+import torch  # noqa: E402
+
+import harness  # noqa: E402,F401
+
+PRODUCTS = ("aten::bmm", "aten::baddbmm", "aten::mm", "aten::addmm")
+
+
+def profile_table(k: int, dist: str, updates: int, warmup: int, rows: int) -> str:
+    """The Markdown table of one K."""
+    from torch.profiler import ProfilerActivity, profile
+
+    from benchmarks.throughput import Settings, Variant, config_for
+    from harness.engine import Engine
+    from harness.update import gather_batch
+
+    s = Settings(warmup=warmup)
+    variant = Variant(dist, "engine", base=dist, dist=dist, members=k)
+    with tempfile.TemporaryDirectory() as logdir:
+        engine = Engine(config_for(variant, s, logdir), list(range(k)))
+        engine.start()
+        buffers = [m.buffer for m in engine.members]
+        indices = [b.sample_indices(s.batch_size) for b in buffers]
+        batch = gather_batch(buffers, indices, engine.device)
+        for _ in range(20):
+            engine.group.update(batch)
+        with profile(activities=[ProfilerActivity.CPU]) as prof:
+            for _ in range(updates):
+                engine.group.update(batch)
+    events = prof.key_averages()
+    total = sum(e.self_cpu_time_total for e in events) / updates / 1e3
+    products = sum(e.self_cpu_time_total for e in events if e.key in PRODUCTS) / updates / 1e3
+    out = [
+        f"K = {k}, {dist}: {total:.2f} ms self CPU per update under the profiler, of which "
+        f"matrix products {products:.2f} ms ({products / total:.0%})",
+        "",
+        "| operator | ms per update | share | calls per update |",
+        "| --- | ---: | ---: | ---: |",
+    ]
+    for e in sorted(events, key=lambda e: -e.self_cpu_time_total)[:rows]:
+        ms = e.self_cpu_time_total / updates / 1e3
+        out.append(f"| `{e.key}` | {ms:.3f} | {ms / total:.1%} | {e.count / updates:.0f} |")
+    return "\n".join(out)
+
+
+def main(argv: list[str] | None = None) -> int:
+    from benchmarks.throughput import machine_line
+    from harness.machine import machine_facts
+
+    p = argparse.ArgumentParser(prog="profile_update.py", description=__doc__.split("\n")[0])
+    p.add_argument("--ks", type=int, nargs="+", default=[1, 5])
+    p.add_argument("--dist", default="beta_omt")
+    p.add_argument("--updates", type=int, default=50)
+    p.add_argument("--warmup", type=int, default=2000)
+    p.add_argument("--rows", type=int, default=15)
+    ns = p.parse_args(argv)
+    torch.set_num_threads(1)
+    print(machine_line(machine_facts("cpu", 1)), "\n")
+    for k in ns.ks:
+        print(profile_table(k, ns.dist, ns.updates, ns.warmup, ns.rows), "\n", flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
