@@ -81,8 +81,11 @@ for dist in beta_ad beta_omt normal tanh_normal; do
     --no-envpool --ad-backend torch --logdir "$WORK/$dist" "${RUN[@]}" >>"$DIR/runs.log" 2>&1
   code=$?
   result="$(find "$WORK/$dist" -name result.json | head -1)"
-  echo "$dist: exit $code in $(($(date +%s) - start)) s; $(tr -d '\n ' <"${result:-/dev/null}" |
-    cut -c1-240)" | tee -a "$DIR/summary.txt"
+  summary=$("$PY" -c "import json,sys; r=json.load(open(sys.argv[1])); print(r.get('status'), \
+'final return', round(r.get('final_return_mean') or 0, 1), 'steps/s', r.get('steps_per_s'))" \
+    "${result:-/dev/null}" 2>/dev/null)
+  echo "$dist: exit $code in $(($(date +%s) - start)) s; ${summary:-no result.json}" |
+    tee -a "$DIR/summary.txt"
 done
 
 step "throughput on $DEVICE"

@@ -19,8 +19,9 @@ Tianshou's ``SAC.update`` computes (paper, Sec. 2, Eqs. 1-3; Table 3):
   critics' weight gradients there and discards them), fixed or per-member automatic alpha
   (``log_alpha`` of shape ``[K]``, its own Adam: Tianshou's ``AutoAlpha``);
 * Adam: one ``torch.optim.Adam`` over the stacked tensors with the members' hyperparameters
-  and kernel. Adam is element-wise, so it is K independent Adams; the step counter is shared
-  (all members step together);
+  (on the CPU in torch's foreach form, which runs the per-tensor kernels of torch's default
+  loop: the same bits). Adam is element-wise, so it is K independent Adams; the step counter
+  is shared (all members step together);
 * Polyak: ``tgt <- tau * src + (1 - tau) * tgt`` with Tianshou's rounding (three
   ``_foreach`` calls).
 

@@ -21,6 +21,19 @@ TINY = [
     "--hidden-sizes", "16", "16",
     "--threads", "1",
 ]  # fmt: skip
+TINY_CONFIG: dict = dict(
+    task="Hopper-v4",
+    total_steps=600,
+    start_steps=200,
+    epoch_steps=200,
+    test_episodes=2,
+    batch_size=32,
+    buffer_size=5000,
+    hidden_sizes=[16, 16],
+    threads=1,
+    device="cpu",
+)
+"""``TINY`` as ``harness.config.Config`` fields."""
 
 
 EPS32 = 2.0**-23

@@ -22,6 +22,7 @@ from harness.envs import make_envs
 from harness.policy import build_algorithm
 from harness.seeding import seed_everything
 from harness.update import GroupedSAC, gather_batch
+from tests.helpers import TINY_CONFIG
 
 pytestmark = [
     pytest.mark.cuda,
@@ -70,19 +71,8 @@ def test_group_on_cuda_agrees_with_cpu(dist: str) -> None:
 
 
 def test_tiny_run_on_cuda(tmp_path: Path) -> None:
-    cfg = Config(
-        task="Hopper-v4",
-        dist="beta_omt",
-        total_steps=400,
-        start_steps=200,
-        epoch_steps=200,
-        test_episodes=1,
-        batch_size=32,
-        buffer_size=1000,
-        hidden_sizes=[16, 16],
-        device="cuda",
-        logdir=str(tmp_path),
-    )
+    extra = {"total_steps": 400, "test_episodes": 1, "buffer_size": 1000, "device": "cuda"}
+    cfg = Config(**{**TINY_CONFIG, **extra, "logdir": str(tmp_path)})
     assert execute(cfg, [0, 1]) == 0
     for seed in (0, 1):
         run = next(tmp_path.rglob(f"seed_{seed}"))

@@ -37,19 +37,8 @@ from harness.reference import ReferenceRun
 from harness.seeding import seed_everything
 from tests.helpers import ROOT, read_progress, tolerance, without_time
 from tests.helpers import TINY as CLI_TINY
+from tests.helpers import TINY_CONFIG as TINY
 
-TINY = dict(
-    task="Hopper-v4",
-    total_steps=600,
-    start_steps=200,
-    epoch_steps=200,
-    test_episodes=2,
-    batch_size=32,
-    buffer_size=5000,
-    hidden_sizes=[16, 16],
-    threads=1,
-    device="cpu",
-)
 STEPS = [200, 400, 600]
 RESULT_KEYS = {
     "status", "reason", "task", "dist", "ablation", "variant", "seed", "final_return_mean",
