@@ -96,9 +96,10 @@ def test_run_step_macs_hopper() -> None:
 def test_run_step_macs_matches_flop_counter() -> None:
     """The formula equals torch's count of the engine's matrix products: one
     ``GroupedSAC.update`` (K = 1) and one collection forward, uneven widths, auto alpha. The
-    input gradients of the critics' one-wide output layers (critic and actor step, both
-    critics: 4 x batch x h_n) are element-wise products in the engine
-    (``harness.update.StackedLinear``), which the counter does not count as matrix work."""
+    last width (64) sends the heads and the critics' one-wide outputs through
+    ``harness.update.StackedLinear``, which computes the outputs' input gradients (critic and
+    actor step, both critics: 4 x batch x h_n) as element-wise products; the counter does not
+    count those as matrix work."""
     import gymnasium as gym
     import torch
     from torch.utils.flop_counter import FlopCounterMode
@@ -109,7 +110,7 @@ def test_run_step_macs_matches_flop_counter() -> None:
     from harness.update import GroupedSAC, gather_batch
 
     bench = _load_benchmark()
-    obs_dim, act_dim, hidden, batch = 7, 2, [48, 24, 16], 32
+    obs_dim, act_dim, hidden, batch = 7, 2, [48, 24, 64], 32
     torch.manual_seed(0)
     torch.distributions.Distribution.set_default_validate_args(False)
     obs = gym.spaces.Box(-np.inf, np.inf, (obs_dim,), np.float64)
