@@ -6,7 +6,7 @@ Tiny settings (``tests/helpers.TINY``: Hopper, 16x16 networks, batch 32, 200-ste
 torch thread. The strongest check: every member of a group draws the mini-batch indices of
 the reference run of its seed bitwise, and writes its progress rows, events and weights to
 float32 rounding (``tests.helpers.tolerance``), which exercises the whole
-engine (warm-up, collection through Tianshou's collector, per-member sampling, evaluation,
+engine (warm-up, lean collection with ``harness.collect``, per-member sampling, evaluation,
 best/final weights). Within one group, members are bitwise independent of each other.
 """
 
