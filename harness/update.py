@@ -259,11 +259,12 @@ def _check_wrappers(algo: SAC) -> None:
 
 
 NARROW, WIDE = 16, 64
-"""A layer with one width up to ``NARROW`` and the other at least ``WIDE`` (actor heads,
-critic outputs, first layers of the paper's 256-wide networks) goes through
-:class:`StackedLinear`: batched GEMMs whose output has so few columns run far below the
-machine's rate (``docs/throughput.md``). Small layers everywhere (the tests' 16-wide networks)
-are dispatch-bound and stay on ``baddbmm``."""
+"""In a group of K > 1, a layer with one width up to ``NARROW`` and the other at least ``WIDE``
+(actor heads, critic outputs, first layers of the paper's 256-wide networks) goes through
+:class:`StackedLinear`: MKL's batched GEMM runs those shapes 3-10x below its rate
+(``docs/throughput.md``). At K = 1 the gain (about 0.5 ms an update) is what the Python-level
+backward costs, and small layers everywhere (the tests' 16-wide networks) are dispatch-bound:
+both stay on ``torch.baddbmm``."""
 
 
 def _t(x: torch.Tensor) -> torch.Tensor:
@@ -317,10 +318,10 @@ class StackedLinear(torch.autograd.Function):
 
 def stacked_linear(x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor) -> torch.Tensor:
     """``x @ weight + bias`` per member: ``[K, B, in] x [K, in, out] + [K, 1, out]``:
-    :class:`StackedLinear` where a width is narrow, else ``torch.baddbmm`` and its autograd
-    backward (the same products; no Python-level backward)."""
-    fan_in, fan_out = weight.shape[1], weight.shape[2]
-    if min(fan_in, fan_out) <= NARROW and max(fan_in, fan_out) >= WIDE:
+    :class:`StackedLinear` for a narrow layer of a group (:data:`NARROW`), else
+    ``torch.baddbmm`` and its autograd backward (the same products)."""
+    members, fan_in, fan_out = weight.shape
+    if members > 1 and min(fan_in, fan_out) <= NARROW and max(fan_in, fan_out) >= WIDE:
         return StackedLinear.apply(x, weight, bias)
     return torch.baddbmm(bias, x, weight)
 

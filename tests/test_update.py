@@ -396,13 +396,18 @@ def test_diverged_member_is_frozen(
 # ---------------------------------------------------------------------------- (c) K > 1
 
 
+@pytest.mark.parametrize("hidden", [SMALL, [256, 256]], ids=["32x32", "256x256"])
 def test_group_members_equal_k1_groups_with_their_noise(
-    envs: EnvBundle, replay: ReplayBuffer
+    envs: EnvBundle, replay: ReplayBuffer, hidden: list[int]
 ) -> None:
     """Per-member noise: each member of a K = 3 group (Beta-OMT, automatic alpha) equals the
     K = 1 group of its seed and generator over 50 updates, to float32 rounding (losses and
-    all tensors), and draws the same noise stream bitwise."""
-    cfg = Config(dist="beta_omt", auto_alpha=True, hidden_sizes=SMALL)
+    all tensors), and draws the same noise stream bitwise. At 256x256 the group's heads,
+    critic outputs and first layers run through ``StackedLinear``, the K = 1 groups' through
+    ``torch.baddbmm``, so their tensors differ by more than in-kernel rounding where Adam
+    divides a rounding-level gradient by a rounding-level second moment: there at least
+    99.9 % of every tensor's elements must be within the tolerance and all within 10 x lr."""
+    cfg = Config(dist="beta_omt", auto_alpha=True, hidden_sizes=hidden)
     group = make_group(cfg, envs, 3, "per_member")
     gens = generators(3)
     singles = [
@@ -413,10 +418,17 @@ def test_group_members_equal_k1_groups_with_their_noise(
         rows = losses(group.update(batch))
         for k, single in enumerate(singles):
             close(rows[k], losses(single.update(member_batch(batch, k)))[0], n, f"member {k}")
+    tol = tolerance(N_UPDATES)
     for k, single in enumerate(singles):
         grouped = group_tensors(group)
         for key, value in group_tensors(single).items():
-            close(grouped[key][k], value[0], N_UPDATES, f"{key}[{k}]")
+            if hidden == SMALL:
+                close(grouped[key][k], value[0], N_UPDATES, f"{key}[{k}]")
+                continue
+            a, b = np.asarray(grouped[key][k]), np.asarray(value[0])
+            within = np.abs(a - b) <= tol + tol * np.abs(b)
+            assert within.mean() >= 0.999, f"{key}[{k}]: {within.mean():.5f} within"
+            assert np.abs(a - b).max() <= 10 * cfg.critic_lr, key
         assert torch.equal(group.generators[k].get_state(), single.generators[0].get_state())
 
 
