@@ -94,12 +94,12 @@ def test_run_step_macs_hopper() -> None:
 
 
 def test_run_step_macs_matches_flop_counter() -> None:
-    """The formula equals torch's count of the engine's matrix products: one
-    ``GroupedSAC.update`` (K = 1) and one collection forward, uneven widths, auto alpha. The
-    last width (64) sends the heads and the critics' one-wide outputs through
-    ``harness.update.StackedLinear``, which computes the outputs' input gradients (critic and
-    actor step, both critics: 4 x batch x h_n) as element-wise products; the counter does not
-    count those as matrix work."""
+    """The formula equals torch's count of the engine's matrix products, per member: one
+    ``GroupedSAC.update`` and one collection forward, uneven widths, auto alpha, K = 1 and
+    K = 2. In the K = 2 group the last width (64) sends the heads and the critics' one-wide
+    outputs through ``harness.update.StackedLinear``, which computes the outputs' input
+    gradients (critic and actor step, both critics: 4 x batch x h_n per member) as
+    element-wise products; the counter does not count those as matrix work."""
     import gymnasium as gym
     import torch
     from torch.utils.flop_counter import FlopCounterMode
@@ -116,16 +116,18 @@ def test_run_step_macs_matches_flop_counter() -> None:
     obs = gym.spaces.Box(-np.inf, np.inf, (obs_dim,), np.float64)
     act = gym.spaces.Box(-1.0, 1.0, (act_dim,), np.float32)
     cfg = Config(dist="tanh_normal", hidden_sizes=hidden, auto_alpha=True)
-    algo = build_algorithm(cfg, EnvBundle(None, None, obs, act, "none"), torch.device("cpu"))
-    group = GroupedSAC([algo], noise="shared")
+    spaces = EnvBundle(None, None, obs, act, "none")
     rng = np.random.default_rng(0)
     buffer = _load(ROOT / "benchmarks" / "grouped_update.py").random_buffer(
         100, 0, obs_dim, act_dim
     )
-    minibatch = gather_batch([buffer], [rng.integers(0, 100, batch)], torch.device("cpu"))
-    with FlopCounterMode(display=False) as counter:
-        group.update(minibatch)
-        group.actor_raw(torch.zeros(1, 1, obs_dim))
-    elementwise = 4 * batch * hidden[-1]
     macs = bench.run_step_macs(obs_dim, act_dim, hidden, batch)
-    assert counter.get_total_flops() == 2 * (macs - elementwise)
+    for k, elementwise in ((1, 0), (2, 4 * batch * hidden[-1])):
+        algos = [build_algorithm(cfg, spaces, torch.device("cpu")) for _ in range(k)]
+        group = GroupedSAC(algos, noise="shared")
+        indices = [rng.integers(0, 100, batch) for _ in range(k)]
+        minibatch = gather_batch([buffer] * k, indices, torch.device("cpu"))
+        with FlopCounterMode(display=False) as counter:
+            group.update(minibatch)
+            group.actor_raw(torch.zeros(k, 1, obs_dim))
+        assert counter.get_total_flops() == 2 * k * (macs - elementwise), f"K = {k}"
