@@ -9,7 +9,7 @@
 #
 # The GPU machine has Python 3.12, its own torch (2.11 when last read), NumPy, pandas,
 # matplotlib, TensorBoard, numba, tqdm and pytest, and no network. What the project needs
-# beside them travels as wheels for CPython 3.12 (--make-wheels; ~31 MB, .whl/ is git-ignored):
+# beside them travels as wheels for CPython 3.12 (--make-wheels; 27 MB, .whl/ is git-ignored):
 # Tianshou and its pure-Python needs, gymnasium and MuJoCo. EnvPool (a 53 MB wheel) and
 # TensorFlow do not fit the 64 MiB a call may carry: the runs use gymnasium envs
 # (--no-envpool) and Beta-AD runs with --ad-backend torch. With the device tool:
