@@ -17,10 +17,15 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
-WHEELS=(tianshou==2.0.1 deepdiff==9.3.0 orderly-set==5.5.0 overrides==7.7.0 sensai-utils==1.6.0
-  pettingzoo==1.28.0 virtualenv==21.18.1 distlib==0.4.5 platformdirs==4.15.1
-  gymnasium==1.4.0 farama-notifications==0.0.6 mujoco==4.0.1 mujoco-core==4.0.1
-  mujoco-studio==4.0.1 glfw==2.11.1 pyopengl==3.1.10)
+pin() { # NAME==VERSION of a package pinned in requirements.txt (extras dropped)
+  grep -iE "^$1(\[[^]]*\])?==" requirements.txt | sed -E 's/\[[^]]*\]//; s/[ ;].*//'
+}
+MUJOCO="$(pin mujoco | cut -d= -f3)"
+# Tianshou's pure-Python needs are not in requirements.txt (pip resolves them there): pinned here
+WHEELS=("$(pin tianshou)" "$(pin gymnasium)" "$(pin PyOpenGL)" "mujoco==$MUJOCO"
+  "mujoco-core==$MUJOCO" "mujoco-studio==$MUJOCO" deepdiff==9.3.0 orderly-set==5.5.0
+  overrides==7.7.0 sensai-utils==1.6.0 pettingzoo==1.28.0 virtualenv==21.18.1 distlib==0.4.5
+  platformdirs==4.15.1 farama-notifications==0.0.6 glfw==2.11.1)
 
 if [[ "${1:-}" == "--make-wheels" ]]; then
   grep -qx '/.whl/' .git/info/exclude 2>/dev/null || echo '/.whl/' >>.git/info/exclude

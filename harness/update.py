@@ -262,9 +262,9 @@ NARROW, WIDE = 16, 64
 """In a group of K > 1, a layer with one width up to ``NARROW`` and the other at least ``WIDE``
 (actor heads, critic outputs, first layers of the paper's 256-wide networks) goes through
 :class:`StackedLinear`: MKL's batched GEMM runs those shapes 3-10x below its rate
-(``docs/throughput.md``). At K = 1 the gain (about 0.5 ms an update) is what the Python-level
-backward costs, and small layers everywhere (the tests' 16-wide networks) are dispatch-bound:
-both stay on ``torch.baddbmm``."""
+(``docs/throughput.md``). At K = 1 its Python-level backward costs what it saves (the update
+was 1.1-1.2 ms slower with it in two interleaved A/B runs on an AMD EPYC), and small layers
+everywhere (the tests' 16-wide networks) are dispatch-bound: both stay on ``torch.baddbmm``."""
 
 
 def _t(x: torch.Tensor) -> torch.Tensor:
