@@ -1,11 +1,11 @@
 """Lean collection: one transition at a time into a member's Tianshou ``ReplayBuffer``.
 
-:class:`StepCollector` does, for a vector env of one or more environments, what Tianshou's
+:class:`StepCollector` does, for a vector env of one environment, what Tianshou's
 ``Collector.collect(n_step=...)`` does per env step, in the same order and with the same
 arrays, without building a ``Batch`` per step:
 
 * the action: the policy's output ``act`` (stored) and ``policy.map_action(act)`` (sent to the
-  env); in the warm-up (``random=True``) a uniform draw of each env's action space (sent) and
+  env); in the warm-up (``random=True``) a uniform draw of the env's action space (sent) and
   ``policy.map_action_inverse`` of it (stored), as Tianshou's ``_compute_action_policy_hidden``;
 * the step: ``env.step(act_normalized, ready_env_ids)``, ``done = terminated | truncated``;
 * storing: ``buffer._update_state_pre_add`` (Tianshou's own bookkeeping of the insertion index,
@@ -75,9 +75,9 @@ class StepCollector:
         sent = np.array([space.sample()])
         return self.policy.map_action_inverse(sent), sent
 
-    def step(self, act: np.ndarray | None = None) -> bool:
+    def step(self, act: np.ndarray | None = None) -> None:
         """One env step with the policy-space action ``act`` ``[1, A]`` (``None``: a
-        uniform-random one), stored in the buffer; whether an episode ended."""
+        uniform-random one), stored in the buffer (an ended episode's env is reset)."""
         t = time.time()
         if act is None:
             act, sent = self.random_action()
@@ -104,7 +104,6 @@ class StepCollector:
             self.collect_episode += 1
         self.last_time = time.time() - t
         self.collect_time += self.last_time
-        return done
 
     def collect_random(self, n_step: int) -> None:
         """``n_step`` uniform-random steps (the warm-up)."""
