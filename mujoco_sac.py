@@ -35,7 +35,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                 return execute(command.config)
             from harness.engine import execute
 
-            return execute(command.config, command.seeds, command.group_noise)
+            return execute(command.config, command.seeds)
         except CheckpointError as exc:
             raise UsageError(str(exc)) from None
     except UsageError as exc:

@@ -174,12 +174,13 @@ def close_buffer_episode(buffer: ReplayBuffer) -> None:
 
 
 IDENTITY_KEYS = ("task", "dist", "ablation", "hidden_sizes", "seed", "log_prob_jacobian")
+IDENTITY_KEYS += ("group_noise",)
 
 
 def check_matches(saved: dict[str, Any], current: dict[str, Any]) -> None:
-    """Refuse to resume a checkpoint made with a different task, dist or network."""
+    """Refuse to resume a checkpoint made with a different task, dist, network or noise."""
     for key in IDENTITY_KEYS:
-        if saved.get(key) != current.get(key):
+        if saved.get(key, current.get(key)) != current.get(key):
             raise CheckpointError(
                 f"checkpoint mismatch: {key} is {saved.get(key)!r} in the checkpoint, "
                 f"{current.get(key)!r} now"

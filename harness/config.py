@@ -63,6 +63,7 @@ class Config:
     fused_adam: bool = False
     keep_buffer: bool = False
     precision: str = "fp32"
+    group_noise: str = "per_member"
 
     @property
     def variant(self) -> str:
@@ -142,7 +143,7 @@ def build_parser() -> argparse.ArgumentParser:
     a(
         "--group-noise",
         choices=("per_member", "shared"),
-        default="per_member",
+        default=d.group_noise,
         help="--seeds: per_member draws each run's noise from its own seed's stream; "
         "shared: one draw for all runs",
     )
@@ -386,19 +387,18 @@ def resolve_threads(threads: int) -> int:
 
 @dataclass
 class Command:
-    """A parsed command line: the first run's config, the seeds of its runs (one for
-    ``--seed``) and the group noise."""
+    """A parsed command line: the first run's config and the seeds of its runs (one for
+    ``--seed``)."""
 
     config: Config
     seeds: list[int] = field(default_factory=lambda: [0])
-    group_noise: str = "per_member"
 
 
 def parse_command(argv: Sequence[str] | None = None) -> Command:
     """Parse and validate the command line (``--seed N`` or ``--seeds N ...``; a ``--seed`` run
     is a group of one) and resolve ``--precision`` on this machine."""
     ns = vars(build_parser().parse_args(argv))
-    seeds, noise = ns.pop("seeds"), ns.pop("group_noise")
+    seeds = ns.pop("seeds")
     if seeds is not None:
         _require(ns["seed"] is None, "--seed and --seeds exclude each other")
         _require(len(set(seeds)) == len(seeds), f"--seeds repeat: {seeds}")
@@ -414,7 +414,7 @@ def parse_command(argv: Sequence[str] | None = None) -> Command:
     )
     cfg = validate(Config(**ns), members=len(seeds))
     cfg.precision = _resolve_precision(cfg)
-    return Command(cfg, seeds, noise)
+    return Command(cfg, seeds)
 
 
 def _resolve_precision(cfg: Config) -> str:
@@ -430,8 +430,3 @@ def _resolve_precision(cfg: Config) -> str:
     except PrecisionError as exc:
         raise UsageError(f"{exc}; use --precision fp32 or auto") from None
     return precision
-
-
-def parse_config(argv: Sequence[str] | None = None) -> Config:
-    """The config of a one-run command line."""
-    return parse_command(argv).config

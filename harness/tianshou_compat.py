@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
-from dataclasses import asdict, dataclass
+from dataclasses import asdict
 from typing import Any
 
 import tianshou
@@ -21,6 +21,8 @@ from tianshou.algorithm import SAC
 from tianshou.algorithm.modelfree.sac import AutoAlpha
 from tianshou.data import Batch, ReplayBuffer
 from tianshou.trainer import OffPolicyTrainer
+
+from harness.runstate import Counters
 
 TIANSHOU_VERSION = "2.0.1"
 """The release whose private names this module was written against."""
@@ -125,15 +127,6 @@ def load_alpha_optimizer_state(algo: SAC, state: dict[str, Any] | None) -> None:
 
 
 # ----------------------------------------------------------------------------- trainer
-
-
-@dataclass(frozen=True)
-class Counters:
-    """Where a run stands: env steps (the warm-up counted), epochs, gradient steps."""
-
-    env_step: int = 0
-    epoch: int = 0
-    update_step: int = 0
 
 
 class CountedTrainer(OffPolicyTrainer):

@@ -94,8 +94,8 @@ def test_refill_after_resume_samples_from_pi(tmp_path: Path) -> None:
     deterministic evaluation action (the policy's mean) that it takes outside a training step.
     """
     from harness.config import parse_command
-    from harness.engine import ENGINE, Engine
-    from harness.outputs import prepare
+    from harness.engine import Engine
+    from harness.runfiles import prepare
 
     args = [*LONG, "--no-checkpoint-buffer", "--logdir", str(tmp_path)]
     env = {**os.environ, "TF_CPP_MIN_LOG_LEVEL": "3", FAULT_ENV: "3"}
@@ -105,17 +105,18 @@ def test_refill_after_resume_samples_from_pi(tmp_path: Path) -> None:
     assert proc.returncode == -signal.SIGKILL
     command = parse_command([*args, "--resume"])
     cfg = command.config
-    state = prepare(cfg, command.seeds, ENGINE)
+    state = prepare(cfg, command.seeds, Engine.ENGINE)
     assert isinstance(state, dict)
     engine = Engine(cfg, command.seeds)
-    engine._resume(state)
-    (run,) = engine.members
+    engine.resume(state)
+    (member,) = engine.members
+    run, policy = member.run, member.policy
     n = len(run.buffer)
-    assert n == run.record.refill_steps == 200
+    assert n == run.state.refill_steps == 200
     obs, act = run.buffer.obs[:n], run.buffer.act[:n]
-    run.algo.policy.load_state_dict(engine.group.member_policy_state_dict(0))
+    policy.load_state_dict(engine.group.member_policy_state_dict(0))
     with torch.no_grad():
-        mean_act = run.algo.policy(Batch(obs=obs, info=None)).act.numpy()
-    assert not run.algo.policy.is_within_training_step  # so the call above took the mean
+        mean_act = policy(Batch(obs=obs, info=None)).act.numpy()
+    assert not policy.is_within_training_step  # so the call above took the mean
     close = np.isclose(act, mean_act, atol=1e-3).all(axis=1)
     assert close.mean() < 0.05, f"{close.mean():.0%} of refilled actions are the mean action"
