@@ -13,6 +13,7 @@ load.
 from __future__ import annotations
 
 import sys
+import types
 from collections.abc import Sequence
 
 from harness.exits import EXIT_INTERRUPTED, EXIT_USAGE
@@ -24,6 +25,9 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     # Tianshou imports Ray (~0.5 s) for its RayVectorEnv, which a training process never uses.
     sys.modules.setdefault("ray", None)  # type: ignore[arg-type]
+    # TensorBoard loads TensorFlow (seconds) when it is installed, to use its file layer; its
+    # own stub writes the same event files. TensorFlow then loads only for Beta-AD on TFP.
+    sys.modules.setdefault("tensorboard.compat.notf", types.ModuleType("notf"))
     try:
         command = parse_command(argv)
         from harness.checkpoint import CheckpointError

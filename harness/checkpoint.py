@@ -51,13 +51,6 @@ def torch_save_atomic(path: str, obj: Any, fault_hook: bool = False) -> None:
     atomic_write(path, write)
 
 
-def remove_partial_writes(run_dir: str) -> None:
-    """Delete temporary files of writes killed mid-way (run directory and buffer chunks)."""
-    for pattern in (".tmp-*", os.path.join(BUFFER_DIR, ".tmp-*")):
-        for path in glob.glob(os.path.join(run_dir, pattern)):
-            os.unlink(path)
-
-
 def _chunk_path(run_dir: str, k: int) -> str:
     return os.path.join(run_dir, BUFFER_DIR, f"chunk_{k:05d}.pt")
 
@@ -171,17 +164,3 @@ def close_buffer_episode(buffer: ReplayBuffer) -> None:
     buffer.done[last] = True
     buffer._ep_return, buffer._ep_len = 0.0, 0
     buffer._ep_start_idx = buffer._insertion_idx
-
-
-IDENTITY_KEYS = ("task", "dist", "ablation", "hidden_sizes", "seed", "log_prob_jacobian")
-IDENTITY_KEYS += ("group_noise",)
-
-
-def check_matches(saved: dict[str, Any], current: dict[str, Any]) -> None:
-    """Refuse to resume a checkpoint made with a different task, dist, network or noise."""
-    for key in IDENTITY_KEYS:
-        if saved.get(key, current.get(key)) != current.get(key):
-            raise CheckpointError(
-                f"checkpoint mismatch: {key} is {saved.get(key)!r} in the checkpoint, "
-                f"{current.get(key)!r} now"
-            )

@@ -36,6 +36,7 @@ from harness import checkpoint as ckpt
 from harness import runfiles, runlog
 from harness import tianshou_compat as compat
 from harness.config import Config, resolve_device, resolve_threads
+from harness.envs import action_spaces, mujoco_log_into
 from harness.exits import EXIT_DIVERGED, EXIT_OK
 from harness.runfiles import RunFiles
 from harness.runlog import RunLog
@@ -98,7 +99,7 @@ class Driver:
             files=RunFiles(cfg, tuple(self.seeds)),
             log=RunLog(cfg.run_dir, cfg.seed, cfg.start_steps, label=group),
             buffer=buffer,
-            spaces=compat_action_spaces(envs),
+            spaces=action_spaces(envs.train),
             placement=Placement.of(self.device, self.threads, envs),
         )
 
@@ -310,13 +311,6 @@ class Driver:
         return refill
 
 
-def compat_action_spaces(envs: Any) -> list[Any]:
-    """The train env's action space(s), which the warm-up samples from."""
-    from harness.envs import action_spaces
-
-    return action_spaces(envs.train)
-
-
 def launch(path: type[Driver], cfg: Config, seeds: Sequence[int]) -> int:
     """Run (or resume) the runs of ``seeds`` on ``path`` (a :class:`Driver` class); the exit
     code (0 all finished, 3 any diverged). Bad input raises :class:`harness.config.UsageError`."""
@@ -328,6 +322,7 @@ def launch(path: type[Driver], cfg: Config, seeds: Sequence[int]) -> int:
         return EXIT_OK
     resume_state = state if isinstance(state, dict) else None
     runfiles.reset_dirs(cfg, seeds, resume_state)
-    driver = path(cfg, seeds)
-    driver.write_configs()
-    return driver.train(resume_state)
+    with mujoco_log_into(runfiles.member_configs(cfg, seeds[:1])[0].run_dir):
+        driver = path(cfg, seeds)
+        driver.write_configs()
+        return driver.train(resume_state)

@@ -7,7 +7,10 @@ never replay training episodes); both are fixed at creation, so one ``--seed`` d
 
 from __future__ import annotations
 
+import os
 import warnings
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 from typing import Any
 
@@ -85,3 +88,28 @@ def seed_action_spaces(envs: Any, seed: int) -> None:
     """Seed the action space(s) Tianshou samples the uniform-random warm-up from."""
     for i, space in enumerate(action_spaces(envs)):
         space.seed(seed + i)
+
+
+MUJOCO_LOG = "MUJOCO_LOG.TXT"
+"""The file MuJoCo appends its warnings to, in the working directory."""
+
+
+@contextmanager
+def mujoco_log_into(run_dir: str) -> Iterator[None]:
+    """Move what MuJoCo writes to ``MUJOCO_LOG.TXT`` in the working directory meanwhile (Ant's
+    deprecation warning, say) into ``{run_dir}/mujoco_log.txt``, leaving the working
+    directory as it was."""
+    before = os.path.getsize(MUJOCO_LOG) if os.path.exists(MUJOCO_LOG) else None
+    try:
+        yield
+    finally:
+        if os.path.exists(MUJOCO_LOG) and os.path.getsize(MUJOCO_LOG) > (before or 0):
+            with open(MUJOCO_LOG, "rb") as fh:
+                fh.seek(before or 0)
+                new = fh.read()
+            with open(os.path.join(run_dir, "mujoco_log.txt"), "ab") as out:
+                out.write(new)
+            if before is None:
+                os.unlink(MUJOCO_LOG)
+            else:
+                os.truncate(MUJOCO_LOG, before)

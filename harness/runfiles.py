@@ -20,6 +20,7 @@ Directory rules (:func:`prepare`), for every run of the command:
 from __future__ import annotations
 
 import dataclasses
+import glob
 import os
 import shutil
 import subprocess
@@ -37,6 +38,27 @@ from harness.runstate import Placement, RunState
 
 PACKAGES = ("torch", "tianshou", "gymnasium", "mujoco", "envpool", "numpy", "tensorflow")
 PACKAGES += ("tensorflow-probability",)
+
+
+IDENTITY_KEYS = ("task", "dist", "ablation", "hidden_sizes", "seed", "log_prob_jacobian")
+IDENTITY_KEYS += ("group_noise",)
+
+
+def check_matches(saved: dict[str, Any], current: dict[str, Any]) -> None:
+    """Refuse to resume a checkpoint made with a different task, dist, network or noise."""
+    for key in IDENTITY_KEYS:
+        if saved.get(key, current.get(key)) != current.get(key):
+            raise ckpt.CheckpointError(
+                f"checkpoint mismatch: {key} is {saved.get(key)!r} in the checkpoint, "
+                f"{current.get(key)!r} now"
+            )
+
+
+def remove_partial_writes(run_dir: str) -> None:
+    """Delete temporary files of writes killed mid-way (run directory and buffer chunks)."""
+    for pattern in (".tmp-*", os.path.join(ckpt.BUFFER_DIR, ".tmp-*")):
+        for path in glob.glob(os.path.join(run_dir, pattern)):
+            os.unlink(path)
 
 
 def member_configs(cfg: Config, seeds: Sequence[int]) -> list[Config]:
@@ -228,7 +250,7 @@ def _load_matching(path: str, seeds: Sequence[int], cfg: Config, engine: str) ->
             f"checkpoint mismatch: {path} was written by the {state['engine']} path, not the "
             f"{engine} path (--reference-update)"
         )
-    ckpt.check_matches(state["config"], cfg.to_dict())
+    check_matches(state["config"], cfg.to_dict())
     return state
 
 
@@ -263,7 +285,7 @@ def reset_dirs(cfg: Config, seeds: Sequence[int], state: dict[str, Any] | None) 
         if cfg.overwrite and os.path.isdir(d):
             shutil.rmtree(d)
         os.makedirs(d, exist_ok=True)
-        ckpt.remove_partial_writes(d)
+        remove_partial_writes(d)
         if state is None:
             _remove_stale_outputs(d)
 
