@@ -242,23 +242,50 @@ CASES = {
     ),
     "K1-shared_noise": ([1], "shared", {}),
 }
+"""Beta-OMT runs every case; the other distributions run the K = 2 group (below)."""
+DIST_CASES = [
+    pytest.param(dist, *CASES[case], id=f"{dist}-{case}")
+    for dist, cases in {
+        "beta_omt": list(CASES),
+        "beta_ad": ["K2-envpool"],  # the default ad_backend, TFP
+        "normal": ["K2-envpool"],
+        "tanh_normal": ["K2-envpool"],
+    }.items()
+    for case in cases
+]
 
 
-@pytest.mark.parametrize("seeds,noise,extra", CASES.values(), ids=CASES.keys())
+@pytest.mark.parametrize("dist,seeds,noise,extra", DIST_CASES)
 def test_members_match_their_reference_runs(
-    tmp_path: Path, index_log: IndexLog, seeds: list[int], noise: str, extra: dict[str, Any]
+    tmp_path: Path,
+    monkeypatch: pytest.MonkeyPatch,
+    index_log: IndexLog,
+    dist: str,
+    seeds: list[int],
+    noise: str,
+    extra: dict[str, Any],
 ) -> None:
-    """Beta-OMT: every member of the group (per-member noise; with shared noise a group of
-    one) draws the mini-batch indices of the reference run of its seed (its buffer's own
-    generator), stores the same transitions (same episode ends; observations to rounding)
-    and writes its progress rows, TensorBoard scalars (wall-clock tags aside) and best and
-    final weights to float32 rounding."""
-    group = Engine(config(tmp_path / "group", **extra), seeds, noise=noise)  # type: ignore[arg-type]
+    """Each distribution (Beta-OMT, Beta-AD on its default TFP backend, Normal, tanh-Normal):
+    every member of the group (per-member noise; with shared noise a group of one) draws the
+    mini-batch indices of the reference run of its seed (its buffer's own generator), stores
+    the same transitions (same episode ends; observations to rounding) and writes its progress
+    rows, TensorBoard scalars (wall-clock tags aside) and best and final weights to float32
+    rounding."""
+    import distributions.beta
+
+    backends, sampler_for = set(), distributions.beta._sampler_for
+    monkeypatch.setattr(
+        distributions.beta, "_sampler_for", lambda b: backends.add(b) or sampler_for(b)
+    )
+    extra = {"dist": dist, **extra}
+    cfg = config(tmp_path / "group", **extra)
+    updates = int((cfg.total_steps - cfg.start_steps) * cfg.updates_per_step)
+    group = Engine(cfg, seeds, noise=noise)  # type: ignore[arg-type]
     assert group.train(None) == 0
     for m in group.members:
         ref = reference_run(config(tmp_path / "ref", seed=m.record.cfg.seed, **extra))
         a, b = index_log.of(ref.buffer), index_log.of(m.buffer)
-        assert len(a) == len(b) == 400
+        assert len(a) == len(b) == updates
         assert all(np.array_equal(x, y) for x, y in zip(a, b))
         n = len(m.buffer)
         assert len(ref.buffer) == n
@@ -267,7 +294,7 @@ def test_members_match_their_reference_runs(
                 ref.buffer.get(np.arange(n), key), m.buffer.get(np.arange(n), key)
             )
         np.testing.assert_allclose(
-            m.buffer.obs[:n], ref.buffer.obs[:n], rtol=tolerance(400), atol=tolerance(400)
+            m.buffer.obs[:n], ref.buffer.obs[:n], rtol=tolerance(updates), atol=tolerance(updates)
         )
         d_ref, d_group = Path(ref.record.dir), Path(m.record.dir)
         assert_rows_close(
@@ -281,10 +308,13 @@ def test_members_match_their_reference_runs(
             y = torch.load(d_group / name, weights_only=False)["policy"]
             assert x.keys() == y.keys(), name
             for k in x:
-                np.testing.assert_allclose(y[k], x[k], rtol=tolerance(400), atol=tolerance(400))
+                np.testing.assert_allclose(
+                    y[k], x[k], rtol=tolerance(updates), atol=tolerance(updates), err_msg=k
+                )
     if len(seeds) > 1:
         first, second = (index_log.of(m.buffer) for m in group.members[:2])
         assert not all(np.array_equal(x, y) for x, y in zip(first, second))
+    assert backends == ({"tfp"} if dist == "beta_ad" else set())  # Beta-AD's default backend
 
 
 # ----------------------------------------------------------------------------- divergence

@@ -8,15 +8,19 @@ and the decisions are checked through the ``SACBETA_FAKE_BF16`` fakes and hand-m
 from __future__ import annotations
 
 import json
-import time
+from typing import Any
 
 import pytest
 import torch
 
+from harness import machine
 from harness.machine import (
     BF16_FLAGS,
     FAKE_BF16_ENV,
     PAYS_MARGIN,
+    PROBE_BUDGET_S,
+    PROBE_MAX_REPS,
+    PROBE_N,
     Bf16Probe,
     PrecisionError,
     describe_cpu,
@@ -80,12 +84,39 @@ def test_facts_take_the_given_threads() -> None:
     assert machine_facts(threads=3)["torch_threads"] == 3
 
 
-def test_facts_are_cheap() -> None:
-    machine_facts()  # the first call reads /proc/cpuinfo and torch's build string
-    start = time.perf_counter()
-    for _ in range(10):
-        machine_facts()
-    assert (time.perf_counter() - start) / 10 < 0.05
+def test_facts_read_the_machine_once(monkeypatch: pytest.MonkeyPatch) -> None:
+    """What makes the facts cheap, by counting instead of timing: ``/proc/cpuinfo`` and torch's
+    build string are read on the first call only (later calls reuse the cached readings), and
+    no call times a matmul."""
+    reads: dict[str, int] = {"cpuinfo": 0, "show": 0}
+    real_open, real_show = open, torch.__config__.show
+
+    def counting_open(file: Any, *args: Any, **kwargs: Any) -> Any:
+        reads["cpuinfo"] += file == "/proc/cpuinfo"
+        return real_open(file, *args, **kwargs)
+
+    def counting_show() -> str:
+        reads["show"] += 1
+        return real_show()
+
+    def no_matmul(*args: Any, **kwargs: Any) -> float:
+        raise AssertionError("machine_facts timed a matmul")
+
+    monkeypatch.setattr(machine, "open", counting_open, raising=False)  # shadows the builtin
+    monkeypatch.setattr(torch.__config__, "show", counting_show)
+    monkeypatch.setattr(machine, "_time_matmul", no_matmul)
+    machine._cpuinfo.cache_clear()  # as a fresh process: nothing read yet
+    machine._build_versions.cache_clear()
+    try:
+        first = machine_facts()
+        assert reads == {"cpuinfo": 1, "show": 1}
+        for threads in (None, 1, 3):
+            assert machine_facts(threads=threads).keys() == first.keys()
+        assert machine_facts() == first
+        assert reads == {"cpuinfo": 1, "show": 1}  # the cached readings, not a second read
+    finally:
+        machine._cpuinfo.cache_clear()  # later tests read the unpatched machine again
+        machine._build_versions.cache_clear()
 
 
 @pytest.mark.skipif(torch.cuda.is_available(), reason="checks the no-CUDA guard")
@@ -117,20 +148,43 @@ def test_describe_cpu() -> None:
 # ---------------------------------------------------------------------------------------------
 
 
-def test_real_probe_is_bounded_and_leaves_no_trace(real: None) -> None:
+class CountingMm:
+    """``torch.mm`` that counts its calls and the operand shapes and dtypes (and skips the
+    product where ``compute`` is false: under a fake clock it would only cost time)."""
+
+    def __init__(self, compute: bool = True) -> None:
+        self.calls: list[tuple[torch.Size, torch.Size, torch.dtype]] = []
+        self.mm, self.compute = torch.mm, compute
+
+    def __call__(self, a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+        self.calls.append((a.shape, b.shape, a.dtype))
+        return self.mm(a, b) if self.compute else a
+
+
+def test_real_probe_is_bounded_and_leaves_no_trace(
+    real: None, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The real probe: its work is bounded by the repetition cap whatever the machine's speed
+    (per dtype at most two warm-ups and ``PROBE_MAX_REPS`` timed (N, N) products: counted, not
+    timed), it restores the thread count and leaves the global RNG alone, and its result is
+    well formed. Never what the hardware has."""
+    mm = CountingMm()
+    monkeypatch.setattr(torch, "mm", mm)
     threads = torch.get_num_threads()
     rng = torch.get_rng_state()
-    start = time.perf_counter()
     probe = probe_bf16()
-    elapsed = time.perf_counter() - start
-    # time-boxed (about 0.15 s alone on a 2-core EPYC, where bf16 runs at 0.02x fp32); the
-    # bound leaves room for a loaded machine, and is the CLI's 5 s budget for a refusal
-    assert elapsed < 5.0, f"the bf16 probe took {elapsed:.2f} s"
+    square = torch.Size([PROBE_N, PROBE_N])
+    assert {(a, b) for a, b, _ in mm.calls} == {(square, square)}
+    dtypes = [d for _, _, d in mm.calls]
+    n = dtypes.count(torch.float32)  # per dtype: 1-2 warm-ups, then 1 to PROBE_MAX_REPS timed
+    assert dtypes[:n] == [torch.float32] * n and set(dtypes[n:]) == {torch.bfloat16}, dtypes
+    assert 2 <= n <= 2 + PROBE_MAX_REPS and 2 <= len(dtypes) - n <= 2 + PROBE_MAX_REPS
     assert torch.get_num_threads() == threads
     assert torch.equal(torch.get_rng_state(), rng)
     assert probe.fake is None and probe.device == "cpu" and probe.threads == 1
     assert probe.fp32_s is not None and probe.fp32_s > 0
     assert probe.bf16_s is not None and probe.bf16_s > 0
+    assert probe.elapsed_s >= probe.fp32_s + probe.bf16_s
     assert probe.ratio == pytest.approx(probe.fp32_s / probe.bf16_s)
     assert probe.native == bool({"amx_bf16", "avx512_bf16"} & set(probe.flags))
     assert probe.pays == (probe.ratio >= PAYS_MARGIN)
@@ -138,6 +192,45 @@ def test_real_probe_is_bounded_and_leaves_no_trace(real: None) -> None:
     line = probe.message()
     assert "\n" not in line and probe.cpu in line and f"{probe.ratio:.3g}x" in line
     assert json.loads(json.dumps(probe.as_dict()))["pays"] == probe.pays
+
+
+class SlowClock:
+    """A stand-in for the ``time`` module whose clock advances ``tick`` seconds per reading."""
+
+    def __init__(self, tick: float) -> None:
+        self.now, self.tick = 0.0, tick
+
+    def perf_counter(self) -> float:
+        self.now += self.tick
+        return self.now
+
+
+@pytest.mark.parametrize(
+    "tick,products",
+    [
+        (1e-6, lambda n: n == 2 + PROBE_MAX_REPS),  # fast: two warm-ups, the cap stops it
+        (PROBE_BUDGET_S / 10, lambda n: 2 + 1 < n < 2 + PROBE_MAX_REPS),  # the budget stops it
+        (60.0, lambda n: n == 1 + 1),  # a minute a product: one warm-up, one timed product
+    ],
+    ids=["fast-cap", "slow-budget", "very_slow-one_product"],
+)
+def test_probe_is_bounded_by_its_cap_and_budget(
+    real: None, monkeypatch: pytest.MonkeyPatch, tick: float, products: Any
+) -> None:
+    """The probe's two bounds, on a fake clock (``harness.machine.time``) that advances
+    ``tick`` seconds per reading, so any machine speed is simulated exactly: per dtype, one
+    or two untimed warm-ups (the second only where the first was fast), then timed products
+    until ``PROBE_MAX_REPS`` or ``PROBE_BUDGET_S``, whichever comes first. However slow the
+    products, each dtype costs two of them."""
+    mm = CountingMm(compute=False)
+    monkeypatch.setattr(torch, "mm", mm)
+    monkeypatch.setattr(machine, "time", SlowClock(tick))
+    probe = probe_bf16()
+    dtypes = [d for _, _, d in mm.calls]
+    n = dtypes.count(torch.float32)
+    assert dtypes == [torch.float32] * n + [torch.bfloat16] * n, dtypes
+    assert products(n), n
+    assert probe.fp32_s == pytest.approx(tick) and probe.bf16_s == pytest.approx(tick)
 
 
 def test_real_probe_restores_other_thread_counts(real: None) -> None:
