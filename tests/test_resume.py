@@ -7,7 +7,6 @@ import os
 import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import pytest
@@ -42,23 +41,49 @@ def _check_complete(d: Path) -> list[dict[str, str]]:
     return rows
 
 
+KILL_AT_DRAW = 500
+"""The mid-epoch SIGKILL: at the 500th mini-batch draw, i.e. the update of env step 700 (one
+update per env step after the 200 warm-up steps), between the checkpoints at 600 and 800."""
+
+KILLED_AT_DRAW = """
+import os, signal, sys
+sys.modules.setdefault("ray", None)  # as mujoco_sac.main: no Ray import
+from tianshou.data import ReplayBuffer
+original, draws = ReplayBuffer.sample_indices, [0]
+def sample_indices(self, batch_size):
+    if batch_size:  # 0 asks for every index (Tianshou's NaN scan): no draw
+        draws[0] += 1
+        if draws[0] == int(os.environ["KILL_AT_DRAW"]):
+            print(f"SIGKILL at draw {draws[0]}, {len(self)} transitions", file=sys.stderr)
+            sys.stderr.flush()
+            os.kill(os.getpid(), signal.SIGKILL)
+    return original(self, batch_size)
+ReplayBuffer.sample_indices = sample_indices
+import mujoco_sac
+sys.exit(mujoco_sac.main(sys.argv[1:]))
+"""
+"""``mujoco_sac.py`` that SIGKILLs itself as it draws its ``KILL_AT_DRAW``-th mini-batch
+(``ReplayBuffer.sample_indices``, once per update: ``tests/test_engine.py`` counts the same
+draws), so the kill lands at the same update of every run, whatever the machine's speed."""
+
+
 def test_sigkill_mid_epoch_then_resume(tmp_path: Path, reference: Path) -> None:
+    """SIGKILL in the middle of the fourth epoch (the update of env step 700, see
+    :data:`KILL_AT_DRAW`): the rows up to 600 are the reference run's, the checkpoint at 600
+    is whole; a restart without --resume is refused, and --resume continues from env step 600
+    and completes every evaluation exactly once."""
     d = _dir(tmp_path)
-    env = {**os.environ, "TF_CPP_MIN_LOG_LEVEL": "3"}
-    cmd = [sys.executable, str(ROOT / "mujoco_sac.py"), *LONG, "--logdir", str(tmp_path)]
-    proc = subprocess.Popen(
-        cmd, cwd=ROOT, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE
-    )
-    deadline = time.time() + 240
-    while time.time() < deadline:  # wait for the evaluation at step 600, then kill mid-epoch
-        if (d / "progress.csv").exists() and len(read_progress(d / "progress.csv")) >= 3:
-            break
-        time.sleep(0.2)
-    time.sleep(1.0)
-    os.kill(proc.pid, signal.SIGKILL)
-    proc.wait()
+    env = {**os.environ, "TF_CPP_MIN_LOG_LEVEL": "3", "KILL_AT_DRAW": str(KILL_AT_DRAW)}
+    cmd = [sys.executable, "-c", KILLED_AT_DRAW, *LONG, "--logdir", str(tmp_path)]
+    proc = subprocess.run(cmd, cwd=ROOT, env=env, capture_output=True, text=True, timeout=300)
+    assert proc.returncode == -signal.SIGKILL, proc.stderr[-3000:]  # the draw was reached
+    assert f"SIGKILL at draw {KILL_AT_DRAW}, 700 transitions" in proc.stderr  # at env step 700
     killed_rows = read_progress(d / "progress.csv")
-    assert 3 <= len(killed_rows) < len(STEPS), "kill landed outside the run"
+    assert [int(r["env_step"]) for r in killed_rows] == STEPS[:3]
+    assert [int(r["update_step"]) for r in killed_rows] == [0, 200, 400]
+    assert without_time(killed_rows) == without_time(read_progress(reference / "progress.csv"))[:3]
+    assert (d / "checkpoint.pt").is_file() and not list(d.glob(".tmp-*"))  # not mid-checkpoint
+    assert len(list((d / "buffer").glob("chunk_*.pt"))) == 3  # the chunks of 200, 400, 600
     assert not (d / "result.json").exists()
 
     again = run_cli(*LONG, "--logdir", str(tmp_path))
@@ -66,11 +91,9 @@ def test_sigkill_mid_epoch_then_resume(tmp_path: Path, reference: Path) -> None:
 
     resumed = run_cli(*LONG, "--logdir", str(tmp_path), "--resume")
     assert resumed.returncode == 0, resumed.stderr[-3000:]
-    assert "resumed" in resumed.stdout
+    assert "resumed" in resumed.stdout and "at env step 600 " in resumed.stdout
     rows = _check_complete(d)
-    ref_rows = read_progress(reference / "progress.csv")
-    n_before = len(killed_rows)
-    assert without_time(rows[:n_before]) == without_time(ref_rows[:n_before])
+    assert without_time(rows[:3]) == without_time(killed_rows)  # nothing rewritten
     config = json.loads((d / "config.json").read_text())
     assert len(config["launches"]) == 2
 
