@@ -280,23 +280,23 @@ def test_members_match_their_reference_runs(
     extra = {"dist": dist, **extra}
     cfg = config(tmp_path / "group", **extra)
     updates = int((cfg.total_steps - cfg.start_steps) * cfg.updates_per_step)
-    group = Engine(cfg, seeds, noise=noise)  # type: ignore[arg-type]
+    group = Engine(dataclasses.replace(cfg, group_noise=noise), seeds)
     assert group.train(None) == 0
     for m in group.members:
-        ref = reference_run(config(tmp_path / "ref", seed=m.record.cfg.seed, **extra))
-        a, b = index_log.of(ref.buffer), index_log.of(m.buffer)
+        ref = reference_run(config(tmp_path / "ref", seed=m.run.cfg.seed, **extra))
+        a, b = index_log.of(ref.run.buffer), index_log.of(m.run.buffer)
         assert len(a) == len(b) == updates
         assert all(np.array_equal(x, y) for x, y in zip(a, b))
-        n = len(m.buffer)
-        assert len(ref.buffer) == n
+        n = len(m.run.buffer)
+        assert len(ref.run.buffer) == n
         for key in ("terminated", "truncated", "done"):
             assert np.array_equal(
-                ref.buffer.get(np.arange(n), key), m.buffer.get(np.arange(n), key)
+                ref.run.buffer.get(np.arange(n), key), m.run.buffer.get(np.arange(n), key)
             )
         np.testing.assert_allclose(
-            m.buffer.obs[:n], ref.buffer.obs[:n], rtol=tolerance(updates), atol=tolerance(updates)
+            m.run.buffer.obs[:n], ref.run.buffer.obs[:n], rtol=tolerance(updates), atol=tolerance(updates)
         )
-        d_ref, d_group = Path(ref.record.dir), Path(m.record.dir)
+        d_ref, d_group = Path(ref.run.files.dir), Path(m.run.files.dir)
         assert_rows_close(
             read_progress(d_ref / "progress.csv"), read_progress(d_group / "progress.csv")
         )
@@ -312,7 +312,7 @@ def test_members_match_their_reference_runs(
                     y[k], x[k], rtol=tolerance(updates), atol=tolerance(updates), err_msg=k
                 )
     if len(seeds) > 1:
-        first, second = (index_log.of(m.buffer) for m in group.members[:2])
+        first, second = (index_log.of(m.run.buffer) for m in group.members[:2])
         assert not all(np.array_equal(x, y) for x, y in zip(first, second))
     assert backends == ({"tfp"} if dist == "beta_ad" else set())  # Beta-AD's default backend
 
@@ -354,15 +354,16 @@ def test_one_member_diverges_alone(tmp_path: Path, pair: Config, how: str) -> No
         env = NanReward(victim.train_collector.env, after=450)
         victim.train_collector.env = env
     else:
-        original = group._check_parameters
+        original = group.check_parameters
 
-        def poison(m: Any) -> None:
-            if m.index == 1:
+        def poison(run: Any, named: Any) -> bool:
+            if run.index == 1:
                 with torch.no_grad():
                     group.group.actor[0][1, 0, 0] = float("nan")
-            original(m)
+                named = group.group.member_state_dict(1).items()
+            return original(run, named)
 
-        group._check_parameters = poison  # type: ignore[method-assign]
+        group.check_parameters = poison  # type: ignore[method-assign]
     assert group.train(None) == 3
     result = json.loads((run_dir(cfg, 1) / "result.json").read_text())
     assert result["status"] == "diverged"
@@ -445,7 +446,7 @@ def test_kill_mid_checkpoint_then_resume_completes_every_member(tmp_path: Path) 
         with pytest.raises(UsageError, match="belongs to the group --seeds 0 1"):
             execute(dataclasses.replace(cfg, resume=True), other)
     with pytest.raises(CheckpointError, match="noise"):
-        execute(dataclasses.replace(cfg, resume=True), [0, 1], noise="shared")
+        execute(dataclasses.replace(cfg, resume=True, group_noise="shared"), [0, 1])
     assert execute(dataclasses.replace(cfg, resume=True), [0, 1]) == 0
     for seed in (0, 1):
         d = run_dir(cfg, seed)
@@ -471,7 +472,7 @@ def test_resume_keeps_a_diverged_member_stopped(tmp_path: Path, kill: str) -> No
     cfg = config(tmp_path, total_steps=1000, dist="tanh_normal")
     group = Engine(cfg, [0, 1])
     group.members[1].train_collector.env = NanReward(group.members[1].train_collector.env, 450)
-    saves, save, diverge = [0], group.save_checkpoint, group._diverge
+    saves, save, diverge = [0], group.save_checkpoint, group.diverge
 
     def save_then_die() -> None:
         save()
@@ -479,13 +480,13 @@ def test_resume_keeps_a_diverged_member_stopped(tmp_path: Path, kill: str) -> No
         if kill == "after_checkpoint" and saves[0] == 5:  # 200, 400, 600, 800
             raise Killed
 
-    def diverge_then_die(m: Any, reason: str) -> None:
-        diverge(m, reason)
+    def diverge_then_die(run: Any, reason: str, step: int | None = None) -> None:
+        diverge(run, reason, step)
         if kill == "before_checkpoint":
             raise Killed
 
     group.save_checkpoint = save_then_die  # type: ignore[method-assign]
-    group._diverge = diverge_then_die  # type: ignore[method-assign]
+    group.diverge = diverge_then_die  # type: ignore[method-assign]
     with pytest.raises(Killed):
         group.train(None)
     diverged = (run_dir(cfg, 1) / "result.json").read_text()
