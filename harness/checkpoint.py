@@ -27,6 +27,7 @@ import numpy as np
 import torch
 from tianshou.data import ReplayBuffer
 
+from harness import tianshou_compat as compat
 from harness.io import CHECKPOINT, atomic_write
 
 BUFFER_DIR = "buffer"
@@ -75,10 +76,10 @@ class BufferChunks:
         new = min(total_added - self.saved_total, buffer.maxsize)
         if new <= 0:
             return
-        end = buffer._insertion_idx
+        end = compat.insertion_index(buffer)
         idx = (np.arange(end - new, end) % buffer.maxsize).astype(int)
         os.makedirs(os.path.join(self.run_dir, BUFFER_DIR), exist_ok=True)
-        torch_save_atomic(_chunk_path(self.run_dir, self.n_chunks), buffer._meta[idx])
+        torch_save_atomic(_chunk_path(self.run_dir, self.n_chunks), compat.stored(buffer)[idx])
         self.n_chunks += 1
         self.saved_total = total_added
 
@@ -87,7 +88,7 @@ class BufferChunks:
         return {
             "n_chunks": self.n_chunks,
             "saved_total": self.saved_total,
-            "insertion_idx": buffer._insertion_idx,
+            "insertion_idx": compat.insertion_index(buffer),
             "size": len(buffer),
         }
 
@@ -98,13 +99,14 @@ class BufferChunks:
             batch = torch.load(_chunk_path(self.run_dir, k), weights_only=False)
             chunk = ReplayBuffer(len(batch))
             chunk.set_batch(batch)
-            chunk._size = len(batch)
+            compat.set_size(chunk, len(batch))
             buffer.update(chunk)
         self.discard_unreferenced()
-        if (buffer._insertion_idx, len(buffer)) != (state["insertion_idx"], state["size"]):
+        insertion = compat.insertion_index(buffer)
+        if (insertion, len(buffer)) != (state["insertion_idx"], state["size"]):
             raise CheckpointError(
                 f"buffer chunks in {self.run_dir} rebuild {len(buffer)} transitions at index "
-                f"{buffer._insertion_idx}; the checkpoint recorded {state['size']} at "
+                f"{insertion}; the checkpoint recorded {state['size']} at "
                 f"{state['insertion_idx']}"
             )
 
@@ -163,14 +165,9 @@ def load(path: str) -> dict[str, Any]:
 
 
 def close_buffer_episode(buffer: ReplayBuffer) -> None:
-    """The episode in flight at a kill is cut: mark its last transition truncated."""
-    if len(buffer) == 0:
-        return
-    last = (buffer._insertion_idx - 1) % buffer.maxsize
-    buffer.truncated[last] = True
-    buffer.done[last] = True
-    buffer._ep_return, buffer._ep_len = 0.0, 0
-    buffer._ep_start_idx = buffer._insertion_idx
+    """The episode in flight at a kill is cut: its last transition truncated
+    (:func:`harness.tianshou_compat.cut_episode`)."""
+    compat.cut_episode(buffer)
 
 
 IDENTITY_KEYS = ("task", "dist", "ablation", "hidden_sizes", "seed", "log_prob_jacobian")

@@ -8,8 +8,8 @@ arrays, without building a ``Batch`` per step:
   env); in the warm-up (``random=True``) a uniform draw of the env's action space (sent) and
   ``policy.map_action_inverse`` of it (stored), as Tianshou's ``_compute_action_policy_hidden``;
 * the step: ``env.step(act_normalized, ready_env_ids)``, ``done = terminated | truncated``;
-* storing: ``buffer._update_state_pre_add`` (Tianshou's own bookkeeping of the insertion index,
-  size, episode return, length and start), then the values written in place into the buffer's
+* storing: :func:`harness.tianshou_compat.reserve_slot` (Tianshou's own bookkeeping of the
+  insertion index, size, episode return, length and start), then the values written in place into the buffer's
   arrays: ``obs``, ``act``, ``rew``, ``terminated``, ``truncated``, ``done``, ``obs_next`` and
   every ``info`` entry (EnvPool's dict of arrays or gymnasium's per-env dicts). The first
   transition, and any whose ``info`` keys the buffer has not allocated, go through
@@ -33,6 +33,8 @@ from typing import Any
 import numpy as np
 from tianshou.data import Batch, ReplayBuffer
 from tianshou.data.collector import CollectStats
+
+from harness import tianshou_compat as compat
 
 
 class StepCollector:
@@ -113,7 +115,7 @@ class StepCollector:
     def _store(self, values: dict[str, Any]) -> None:
         """One transition: Tianshou's bookkeeping, then in-place writes (``buffer.add``
         itself while the arrays of some key are not allocated)."""
-        buf, meta = self.buffer, self.buffer._meta
+        buf, meta = self.buffer, compat.stored(self.buffer)
         self.returns, self.lens = [], []
         if not _allocated(meta, values["info"]):
             batch = Batch(
@@ -129,11 +131,11 @@ class StepCollector:
             )
             idx, ep_return, _, start = (int(x[0]) for x in buf.add(batch, buffer_ids=[0]))
         else:
-            idx, ep_return, _, start = buf._update_state_pre_add(values["rew"], values["done"])
+            idx, ep_return, _, start = compat.reserve_slot(buf, values["rew"], values["done"])
             for key, value in values.items():
                 if key == "info":
                     _write_info(meta.info, idx, value)
-                elif key != "obs_next" or buf._save_obs_next:
+                elif key != "obs_next" or compat.saves_obs_next(buf):
                     meta[key][idx] = value
         if values["done"]:
             self.returns.append(float(ep_return))

@@ -72,7 +72,9 @@ from harness.policy import (
     evaluation_collector,
 )
 from harness.seeding import derive_seed, seed_everything, set_rng_state
-from harness.update import GroupedSAC, GroupedStats, Noise, default_generator, gather_batch
+from harness.batches import gather_batch
+from harness.streams import DEFAULT_NOISE, Noise, stream_after_build
+from harness.update import GroupedSAC, GroupedStats
 
 ENGINE = "grouped"
 """The ``engine`` a checkpoint of this module records (:func:`outputs.prepare` checks it)."""
@@ -118,14 +120,6 @@ def build_member(index: int, cfg: Config, seeds: list[int], device: torch.device
     )
 
 
-def stream_after_build(device: torch.device) -> torch.Generator:
-    """A generator in the state torch's global generator of ``device`` has now: right after
-    a member is built, the stream its group of one draws its policy noise from."""
-    generator = torch.Generator(device=device)
-    generator.set_state(default_generator(device).get_state())
-    return generator
-
-
 def _stats_of(stats: GroupedStats, k: int) -> dict[str, float | None]:
     alpha_loss = None if stats.alpha_loss is None else float(stats.alpha_loss[k])
     return {
@@ -152,7 +146,7 @@ def any_null(value: Any, idx: np.ndarray | slice) -> bool:
 class Engine:
     """K runs of ``cfg`` with ``seeds`` trained together (see the module docstring)."""
 
-    def __init__(self, cfg: Config, seeds: Sequence[int], noise: Noise = "per_member") -> None:
+    def __init__(self, cfg: Config, seeds: Sequence[int], noise: Noise = DEFAULT_NOISE) -> None:
         self.seeds = list(seeds)
         self.cfgs = outputs.member_configs(cfg, self.seeds)
         self.cfg = self.cfgs[0]
@@ -269,11 +263,11 @@ class Engine:
 
     def step(self) -> None:
         """One env step of every running member, then ``updates_per_step`` group updates."""
-        acts, ok = self._actions()
+        acts, ok, failures = self._actions()
         for m in self.running():
             if not ok[m.index]:
                 default = "non-finite distribution parameters while collecting"
-                self._diverge(m, self.group.failures.pop(m.index, default))
+                self._diverge(m, failures[m.index] or default)
                 continue
             self._collect(m, acts[m.index])
         for _ in range(int(self.cfg.updates_per_step)):
@@ -285,14 +279,14 @@ class Engine:
             self.update_step += 1
 
     @torch.no_grad()
-    def _actions(self) -> tuple[np.ndarray, list[bool]]:
-        """A stochastic action ``[K, 1, A]`` for every member's last observation and the
-        per-member flags of finite parameters and a working sampler."""
+    def _actions(self) -> tuple[np.ndarray, list[bool], list[str | None]]:
+        """A stochastic action ``[K, 1, A]`` for every member's last observation, the
+        per-member flags of finite parameters and a working sampler, and the sampler errors."""
         obs = np.stack([self._last_obs(m) for m in self.members])
         obs_t = torch.as_tensor(obs, device=self.device, dtype=torch.float32)
         raw1, raw2 = self.group.actor_raw(obs_t)
-        act, _, ok = self.group.sample(raw1, raw2, self.group.check_finite)
-        return act.cpu().numpy(), ok.cpu().tolist()
+        sample = self.group.sample(raw1, raw2, self.group.check_finite)
+        return sample.act.cpu().numpy(), sample.ok.cpu().tolist(), sample.failures
 
     @staticmethod
     def _last_obs(m: Member) -> np.ndarray:
@@ -344,8 +338,7 @@ class Engine:
                 continue
             losses = ", ".join(f"{k} {v}" for k, v in values.items() if k != "alpha")
             default = f"non-finite loss, gradient or distribution parameter ({losses})"
-            self._diverge(m, self.group.failures.pop(m.index, default))
-        self.group.failures.clear()
+            self._diverge(m, stats.failures[m.index] or default)
 
     def _check_parameters(self, m: Member) -> None:
         if not self.cfg.check_finite:
@@ -464,7 +457,7 @@ class Engine:
         counted in ``env_step``)."""
         n = outputs.announce_refill(self.cfg)
         for _ in range(n):
-            acts, _ = self._actions()
+            acts, _, _ = self._actions()
             for m in members:
                 m.train_collector.step(acts[m.index])
                 m.record.added += 1
@@ -481,7 +474,7 @@ def check_noise(state: dict[str, Any], noise: str) -> None:
         )
 
 
-def execute(cfg: Config, seeds: Sequence[int], noise: Noise = "per_member") -> int:
+def execute(cfg: Config, seeds: Sequence[int], noise: Noise = DEFAULT_NOISE) -> int:
     """Run (or resume) the runs of ``seeds``; the exit code (0 all finished, 3 any
     diverged). Bad input raises :class:`harness.config.UsageError`."""
     seeds = list(seeds)

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from dataclasses import dataclass
 from typing import Any, cast
 
 import gymnasium as gym
@@ -95,36 +96,79 @@ class FamilySACPolicy(SACPolicy):
         """Element-wise distribution of the family for raw head outputs (batch x action)."""
         return self.family.make(raw1, raw2, self.options)
 
-    def _check(self, dist: Distribution) -> None:
-        for name in dist.arg_constraints:
-            p = getattr(dist, name)
-            if not bool(torch.isfinite(p).all()):
-                raise NonFiniteParameterError(
-                    f"non-finite {self.family.name} {name} "
-                    f"(min {p.min().item():.4g}, max {p.max().item():.4g})"
-                )
-
     def forward(  # type: ignore[override]
         self, batch: ObsBatchProtocol, state: Any = None, **kwargs: Any
     ) -> DistLogProbBatchProtocol:
         (raw1, raw2), hidden = self.actor(batch.obs, state=state, info=batch.info)
         base = self.distribution(raw1, raw2)
         if self.check_finite:
-            self._check(base)
-        dist = Independent(base, 1)
-        if self.deterministic_eval and not self.is_within_training_step:
-            sample = self.family.eval_action(base)
-        else:
-            sample = dist.rsample()
-        log_prob = dist.log_prob(sample).unsqueeze(-1)
-        if self.log_prob_jacobian and self.family.log_abs_det:
-            log_prob = log_prob - self.family.log_abs_det * sample.shape[-1]
-        act = self.family.to_action(sample)
+            check_parameters(base, self.family.name)
+        deterministic = self.deterministic_eval and not self.is_within_training_step
+        act, log_prob = sample_actions(PolicySpec.of(self), base, deterministic)
         # Tianshou's collector logs dist.stddev; like Tianshou's SACPolicy, TanhNormal reports
         # its pre-tanh Gaussian (the squashed one has no closed-form moments).
-        shown = Independent(base.base, 1) if isinstance(base, TanhNormal) else dist
+        shown = Independent(base.base if isinstance(base, TanhNormal) else base, 1)
         result = Batch(logits=(raw1, raw2), act=act, state=hidden, dist=shown, log_prob=log_prob)
         return cast(DistLogProbBatchProtocol, result)
+
+
+@dataclass(frozen=True)
+class PolicySpec:
+    """What :class:`FamilySACPolicy` needs besides its weights: family, options, Jacobian."""
+
+    family: Family
+    options: DistOptions
+    log_prob_jacobian: bool
+    check_finite: bool
+
+    @classmethod
+    def of(cls, policy: FamilySACPolicy) -> PolicySpec:
+        return cls(policy.family, policy.options, policy.log_prob_jacobian, policy.check_finite)
+
+    def distribution(self, raw1: torch.Tensor, raw2: torch.Tensor) -> Distribution:
+        """:meth:`FamilySACPolicy.distribution`, for any batch shape."""
+        return self.family.make(raw1, raw2, self.options)
+
+
+def sample_actions(
+    spec: PolicySpec, base: Distribution, deterministic: bool = False
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """The actions of :meth:`FamilySACPolicy.forward` and of a group
+    (:class:`harness.update.GroupedSAC`), for any batch shape.
+
+    :return: the action ``to_action(z)`` of z ~ ``base`` (``deterministic``: the family's
+        ``eval_action``) and log pi(z) summed over the last axis with a trailing axis of 1
+        (minus A log|da/dz| with ``log_prob_jacobian``).
+    """
+    dist = Independent(base, 1)
+    sample = spec.family.eval_action(base) if deterministic else dist.rsample()
+    log_prob = dist.log_prob(sample).unsqueeze(-1)
+    if spec.log_prob_jacobian and spec.family.log_abs_det:
+        log_prob = log_prob - spec.family.log_abs_det * sample.shape[-1]
+    return spec.family.to_action(sample), log_prob
+
+
+def finite_parameters(dist: Distribution) -> torch.Tensor:
+    """Per index of the leading axis (a group's member, a policy's batch row): whether every
+    distribution parameter is finite there."""
+    ok = None
+    for name in dist.arg_constraints:
+        flags = torch.atleast_2d(torch.isfinite(getattr(dist, name))).flatten(1).all(1)
+        ok = flags if ok is None else ok & flags
+    assert ok is not None
+    return ok
+
+
+def check_parameters(dist: Distribution, family: str) -> None:
+    """:class:`NonFiniteParameterError` unless :func:`finite_parameters` holds everywhere."""
+    if bool(finite_parameters(dist).all()):
+        return
+    for name in dist.arg_constraints:
+        p = getattr(dist, name)
+        if not bool(torch.isfinite(p).all()):
+            raise NonFiniteParameterError(
+                f"non-finite {family} {name} (min {p.min().item():.4g}, max {p.max().item():.4g})"
+            )
 
 
 class NoGradCollector(Collector):
