@@ -47,12 +47,13 @@ import torch  # noqa: E402
 from tianshou.data import Batch, ReplayBuffer  # noqa: E402
 from tianshou.utils.torch_utils import policy_within_training_step  # noqa: E402
 
+from harness.batches import gather_batch  # noqa: E402
 from harness.config import Config  # noqa: E402
 from harness.envs import EnvBundle  # noqa: E402
 from harness.machine import describe_cpu, machine_facts  # noqa: E402
 from harness.policy import build_algorithm  # noqa: E402
 from harness.seeding import seed_everything  # noqa: E402
-from harness.update import GroupedSAC, gather_batch  # noqa: E402
+from harness.update import GroupedSAC  # noqa: E402
 
 OBS_DIM, ACT_DIM = 11, 3
 """Hopper-v4's observation and action dimensions."""

@@ -37,8 +37,8 @@ def profile_table(k: int, dist: str, updates: int, warmup: int, rows: int) -> st
     from torch.profiler import ProfilerActivity, profile
 
     from benchmarks.throughput import Settings, Variant, config_for
+    from harness.batches import gather_batch
     from harness.engine import Engine
-    from harness.update import gather_batch
 
     s = Settings(warmup=warmup)
     variant = Variant(dist, "engine", base=dist, dist=dist, members=k)

@@ -464,8 +464,8 @@ def _layer_times(
     x: torch.Tensor, w: torch.Tensor, b: torch.Tensor, g: torch.Tensor, reps: int, rounds: int
 ) -> tuple[float, float, float]:
     """Seconds of one stacked layer's forward, weight (and bias) gradient and input gradient
-    through :func:`harness.update.stacked_linear`."""
-    from harness.update import stacked_linear
+    through :func:`harness.stacked_ops.stacked_linear`."""
+    from harness.stacked_ops import stacked_linear
 
     with torch.no_grad():
         t_fwd = _best(lambda: stacked_linear(x, w, b), reps, rounds)
@@ -491,7 +491,7 @@ def shape_rate(
 ) -> float:
     """Multiply-adds per second of the update's own products at ``members`` = K: each layer of
     :func:`update_products` on ``[K, batch, in] x [K, in, out]`` through
-    :func:`harness.update.stacked_linear` (the engine's kernels), its forward, its weight
+    :func:`harness.stacked_ops.stacked_linear` (the engine's kernels), its forward, its weight
     gradient and its input gradient timed apart (best of ``rounds``), summed with the
     update's counts."""
     torch.set_num_threads(threads)

@@ -9,11 +9,11 @@ arrays, without building a ``Batch`` per step:
   ``policy.map_action_inverse`` of it (stored), as Tianshou's ``_compute_action_policy_hidden``;
 * the step: ``env.step(act_normalized, ready_env_ids)``, ``done = terminated | truncated``;
 * storing: :func:`harness.tianshou_compat.reserve_slot` (Tianshou's own bookkeeping of the
-  insertion index, size, episode return, length and start), then the values written in place into the buffer's
-  arrays: ``obs``, ``act``, ``rew``, ``terminated``, ``truncated``, ``done``, ``obs_next`` and
-  every ``info`` entry (EnvPool's dict of arrays or gymnasium's per-env dicts). The first
-  transition, and any whose ``info`` keys the buffer has not allocated, go through
-  ``buffer.add`` itself, which allocates the arrays with Tianshou's dtypes;
+  insertion index, size, episode return, length and start), then the values written in place
+  into the buffer's arrays: ``obs``, ``act``, ``rew``, ``terminated``, ``truncated``, ``done``,
+  ``obs_next`` and every ``info`` entry (EnvPool's dict of arrays or gymnasium's per-env
+  dicts). The first transition, and any whose ``info`` keys the buffer has not allocated, go
+  through ``buffer.add`` itself, which allocates the arrays with Tianshou's dtypes;
 * episode ends: the env is reset (``env.reset(env_id=...)``), the episode's return and
   length (``len(buffer.get_buffer_indices(start, stop))``, as the collector measures it) are
   kept for the step's :class:`CollectStats`, and the reset observation becomes the next one.

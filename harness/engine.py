@@ -60,6 +60,7 @@ from tianshou.data.stats import InfoStats, TimingStats
 
 from harness import checkpoint as ckpt
 from harness import outputs
+from harness.batches import gather_batch
 from harness.collect import StepCollector
 from harness.config import Config, resolve_device, resolve_threads
 from harness.envs import EnvBundle, action_spaces, make_envs
@@ -72,7 +73,6 @@ from harness.policy import (
     evaluation_collector,
 )
 from harness.seeding import derive_seed, seed_everything, set_rng_state
-from harness.batches import gather_batch
 from harness.streams import DEFAULT_NOISE, Noise, stream_after_build
 from harness.update import GroupedSAC, GroupedStats
 

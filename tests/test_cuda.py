@@ -16,12 +16,13 @@ import numpy as np
 import pytest
 import torch
 
+from harness.batches import gather_batch
 from harness.config import Config
 from harness.engine import execute
 from harness.envs import make_envs
 from harness.policy import build_algorithm
 from harness.seeding import seed_everything
-from harness.update import GroupedSAC, gather_batch
+from harness.update import GroupedSAC
 from tests.helpers import TINY_CONFIG
 
 pytestmark = [

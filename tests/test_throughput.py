@@ -97,17 +97,18 @@ def test_run_step_macs_matches_flop_counter() -> None:
     """The formula equals torch's count of the engine's matrix products, per member: one
     ``GroupedSAC.update`` and one collection forward, uneven widths, auto alpha, K = 1 and
     K = 2. In the K = 2 group the last width (64) sends the heads and the critics' one-wide
-    outputs through ``harness.update.StackedLinear``, which computes the outputs' input
+    outputs through ``harness.stacked_ops.StackedLinear``, which computes the outputs' input
     gradients (critic and actor step, both critics: 4 x batch x h_n per member) as
     element-wise products; the counter does not count those as matrix work."""
     import gymnasium as gym
     import torch
     from torch.utils.flop_counter import FlopCounterMode
 
+    from harness.batches import gather_batch
     from harness.config import Config
     from harness.envs import EnvBundle
     from harness.policy import build_algorithm
-    from harness.update import GroupedSAC, gather_batch
+    from harness.update import GroupedSAC
 
     bench = _load_benchmark()
     obs_dim, act_dim, hidden, batch = 7, 2, [48, 24, 64], 32

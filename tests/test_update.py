@@ -29,11 +29,13 @@ import torch
 from tianshou.algorithm import SAC
 from tianshou.data import Batch, ReplayBuffer
 
+from harness.batches import GroupBatch, gather_batch
 from harness.config import Config
 from harness.envs import EnvBundle
 from harness.policy import build_algorithm
 from harness.seeding import seed_everything
-from harness.update import GroupBatch, GroupedSAC, gather_batch
+from harness.stacking import member_view, optim_links
+from harness.update import GroupedSAC
 from tests.helpers import tolerance, train_updates
 
 CPU = torch.device("cpu")
@@ -101,6 +103,27 @@ def sac_state(algo: SAC) -> dict[str, Any]:
     return state
 
 
+def group_member_state(group: GroupedSAC, k: int, algo: SAC) -> dict[str, Any]:
+    """Member ``k`` of ``group`` as :func:`sac_state` reads a single run: its parameters
+    (``member_state_dict``) and the group's Adam states of its slices, under the keys of
+    ``algo``'s optimisers (``algo``, a harness algorithm of the same variant, gives only the
+    parameter order)."""
+    state = group.member_state_dict(k)
+    optims = [w._optim for w in algo._optimizers]
+    if hasattr(algo.alpha, "_optim"):
+        optims.append(algo.alpha._optim)
+    links = {id(link.member): link for link in optim_links(group, algo)}
+    for i, optim in enumerate(optims):
+        link = links[id(optim)]
+        by_param = {id(p.member): p for p in link.params}
+        for j, param in enumerate(optim.param_groups[0]["params"]):
+            stacked = by_param[id(param)]
+            for key, value in link.group.state.get(stacked.stacked, {}).items():
+                view = value.clone() if key == "step" else member_view(value, k, stacked.layout)
+                state[f"optim{i}.{j}.{key}"] = view
+    return state
+
+
 def assert_same_state(a: dict[str, Any], b: dict[str, Any]) -> None:
     assert a.keys() == b.keys()
     for key in a:
@@ -141,14 +164,15 @@ def differs(a: dict[str, torch.Tensor], b: dict[str, torch.Tensor], member: int)
 # ---------------------------------------------------------------------------- (a) K = 1
 
 
-K1_CASES = [
-    ("beta_omt", False, SMALL, False),
-    ("tanh_normal", False, SMALL, False),
-    ("tanh_normal", True, SMALL, False),
-    ("normal", False, SMALL, False),
-    ("beta_ad", False, SMALL, False),
-    ("beta_omt", True, [256, 256], False),
-    ("tanh_normal", False, SMALL, True),
+K1_CASES = [  # dist, auto alpha, hidden sizes, fused Adam, Beta-AD backend, updates
+    ("beta_omt", False, SMALL, False, "torch", N_UPDATES),
+    ("tanh_normal", False, SMALL, False, "torch", N_UPDATES),
+    ("tanh_normal", True, SMALL, False, "torch", N_UPDATES),
+    ("normal", False, SMALL, False, "torch", N_UPDATES),
+    ("beta_ad", False, SMALL, False, "torch", N_UPDATES),
+    ("beta_ad", True, [16, 16], False, "tfp", 10),
+    ("beta_omt", True, [256, 256], False, "torch", N_UPDATES),
+    ("tanh_normal", False, SMALL, True, "torch", N_UPDATES),
 ]
 
 
@@ -198,7 +222,7 @@ def assert_close_state(a: dict[str, Any], b: dict[str, Any], n_updates: int) -> 
         close(a[key], b[key], n_updates, key)
 
 
-@pytest.mark.parametrize("dist,auto_alpha,hidden,fused", K1_CASES)
+@pytest.mark.parametrize("dist,auto_alpha,hidden,fused,backend,n", K1_CASES)
 def test_k1_update_matches_tianshou(
     envs: EnvBundle,
     replay: ReplayBuffer,
@@ -207,27 +231,28 @@ def test_k1_update_matches_tianshou(
     auto_alpha: bool,
     hidden: list[int],
     fused: bool,
+    backend: str,
+    n: int,
 ) -> None:
-    """A group of one against Tianshou's ``SAC.update`` over 50 updates: the same mini-batch
-    indices and noise stream, bitwise; losses, parameters, targets, alpha and Adam moments
-    within float32 rounding (:func:`tolerance`). Beta-AD runs with ``ad_backend="torch"``;
+    """A group of one against Tianshou's ``SAC.update`` over ``n`` updates: the same
+    mini-batch indices and noise stream, bitwise; losses, parameters, targets, alpha and Adam
+    moments within float32 rounding (:func:`tolerance`). Every family runs; Beta-AD on both
+    backends (TFP, the default, with a 16x16 network and 10 updates: each TFP call is slow);
     the 256x256 case is the paper's network; the last case runs Adam's fused kernel."""
-    cfg = Config(dist=dist, auto_alpha=auto_alpha, ad_backend="torch", hidden_sizes=hidden)
+    cfg = Config(dist=dist, auto_alpha=auto_alpha, ad_backend=backend, hidden_sizes=hidden)
     reference = build(cfg, envs, 0)
     group, generator = k1_group(build(cfg, envs, 0), fused_adam=fused)
     for key, value in group.member_state_dict(0).items():
         assert torch.equal(value, reference.state_dict()[key]), f"initial {key}"
     log = IndexLog(monkeypatch)
-    a = train_reference(reference, replay, N_UPDATES)
+    a = train_reference(reference, replay, n)
     ref_indices, ref_stream = log.take(), torch.get_rng_state()
-    b = train_k1(group, replay, N_UPDATES)
+    b = train_k1(group, replay, n)
     assert all(np.array_equal(x, y) for x, y in zip(ref_indices, log.take(), strict=True))
     assert torch.equal(generator.get_state(), ref_stream)
     assert np.isfinite(a).all() and a[:, 1].std() > 0
-    close(b, a, N_UPDATES, "losses")
-    member = build(cfg, envs, 7)  # other weights: everything must be overwritten
-    group.write_member(0, member)
-    assert_close_state(sac_state(member), sac_state(reference), N_UPDATES)
+    close(b, a, n, "losses")
+    assert_close_state(group_member_state(group, 0, reference), sac_state(reference), n)
 
 
 def test_group_of_trained_runs_continues_them(envs: EnvBundle, replay: ReplayBuffer) -> None:
@@ -239,9 +264,7 @@ def test_group_of_trained_runs_continues_them(envs: EnvBundle, replay: ReplayBuf
     group, _ = k1_group(copy.deepcopy(reference))
     a, b = train_reference(reference, replay, 10), train_k1(group, replay, 10)
     close(b, a, 15, "losses")
-    member = build(cfg, envs, 7)
-    group.write_member(0, member)
-    assert_close_state(sac_state(member), sac_state(reference), 15)
+    assert_close_state(group_member_state(group, 0, reference), sac_state(reference), 15)
 
 
 # ---------------------------------------------------------------------------- member export
@@ -250,8 +273,9 @@ def test_group_of_trained_runs_continues_them(envs: EnvBundle, replay: ReplayBuf
 def test_member_export_is_the_single_run_format(envs: EnvBundle, replay: ReplayBuffer) -> None:
     """Member k's weights: ``SAC.state_dict`` keys and shapes (``[out, in]`` weights), a
     ``policy.state_dict()`` that loads strictly and acts as the group does (to rounding: its
-    ``nn.Linear`` runs ``F.linear``, the group ``baddbmm``), and a group
-    rebuilt from the exported algorithms equals the original (Adam moments included)."""
+    ``nn.Linear`` runs ``F.linear``, the group ``baddbmm``), and a group rebuilt from
+    algorithms holding the exported state (``SAC.load_state_dict`` and the Adam states
+    Tianshou's optimisers load) equals the original (Adam moments included)."""
     cfg = Config(dist="beta_omt", auto_alpha=True, hidden_sizes=SMALL)
     group = make_group(cfg, envs, 3)
     for k in range(3):
@@ -262,14 +286,33 @@ def test_member_export_is_the_single_run_format(envs: EnvBundle, replay: ReplayB
     exported = []
     for k in range(3):
         algo = build(cfg, envs, 7)
-        group.write_member(k, algo)
+        load_member(algo, group_member_state(group, k, algo))
         exported.append(algo)
         policy = build(cfg, envs, 8).policy
         policy.load_state_dict(group.member_policy_state_dict(k), strict=True)
         with torch.no_grad():
             act = policy(Batch(obs=obs[k], info=Batch())).act
         close(act, group.act(obs, deterministic=True)[k], 1, "evaluation action")
-    assert_members(group_tensors(GroupedSAC(exported)), group_tensors(group), [0, 1, 2])
+    rebuilt = GroupedSAC(exported, noise="shared")
+    assert_members(group_tensors(rebuilt), group_tensors(group), [0, 1, 2])
+
+
+def load_member(algo: SAC, state: dict[str, Any]) -> None:
+    """Load :func:`group_member_state`'s parameters and Adam states into ``algo`` (through
+    ``SAC.load_state_dict`` and ``torch.optim.Optimizer.load_state_dict``)."""
+    params = {k: v for k, v in state.items() if not k.startswith("optim")}
+    algo.load_state_dict({**algo.state_dict(), **params})
+    optims = [w._optim for w in algo._optimizers]
+    if hasattr(algo.alpha, "_optim"):
+        optims.append(algo.alpha._optim)
+    for i, optim in enumerate(optims):
+        saved = optim.state_dict()
+        prefix = f"optim{i}."
+        for key, value in state.items():
+            if key.startswith(prefix):
+                j, name = key[len(prefix) :].split(".")
+                saved["state"].setdefault(int(j), {})[name] = value.clone()
+        optim.load_state_dict(saved)
 
 
 def test_members_must_share_the_variant(envs: EnvBundle) -> None:
@@ -448,9 +491,10 @@ def _loss_curves(make: Callable[[], list[GroupedSAC]], data: list[GroupBatch], s
 def test_shared_noise_group_matches_single_runs_statistically(
     envs: EnvBundle, replay: ReplayBuffer
 ) -> None:
-    """Shared noise (the default): a K = 3 group and three K = 1 groups on the same data differ
-    only in which random numbers each member draws, so their loss curves must differ no more
-    than one single run differs from itself under another torch seed.
+    """Shared noise (``noise="shared"``; per-member noise is the default): a K = 3 group and
+    three K = 1 groups on the same data differ only in which random numbers each member draws,
+    so their loss curves must differ no more than one single run differs from itself under
+    another torch seed.
 
     Tolerance: the per-member mean relative critic-loss difference over 50 updates (group vs
     single runs, seed 1) is at most 2x that of single runs seed 1 vs seed 2 (measured: 0.03
@@ -460,7 +504,7 @@ def test_shared_noise_group_matches_single_runs_statistically(
     data = batches(replay, 3, N_UPDATES)
 
     def singles() -> list[GroupedSAC]:
-        return [GroupedSAC([build(cfg, envs, k)]) for k in range(3)]
+        return [GroupedSAC([build(cfg, envs, k)], noise="shared") for k in range(3)]
 
     grouped = _loss_curves(lambda: [make_group(cfg, envs, 3)], data, seed=1)
     one, other = _loss_curves(singles, data, seed=1), _loss_curves(singles, data, seed=2)
@@ -506,7 +550,7 @@ def test_bf16_update_is_close_to_fp32_and_keeps_fp32_state(
         cos = torch.nn.functional.cosine_similarity(g32.flatten(), g16.flatten(), dim=0)
         assert cos > 0.99, (name, float(cos))
     assert all(t.dtype == torch.float32 for t in group_tensors(bf16).values())
-    assert bf16.hidden_dtype is None and bf16.act(obs, True).dtype == torch.float32
+    assert bf16.act(obs, True).dtype == torch.float32
 
 
 def test_precision_is_parsed_and_recorded() -> None:
@@ -536,7 +580,7 @@ def test_stacked_linear_gradients(fan_in: int, fan_out: int) -> None:
     """:class:`StackedLinear`'s own backward (every branch: narrow output, output 1, narrow
     input, wide) against finite differences in float64 (``gradcheck``) and against autograd
     through ``torch.baddbmm`` in float32."""
-    from harness.update import StackedLinear
+    from harness.stacked_ops import StackedLinear
 
     gen = torch.Generator().manual_seed(0)
 
