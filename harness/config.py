@@ -11,12 +11,17 @@ import os
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
 from decimal import Decimal, InvalidOperation
-from typing import Any
+from typing import Any, Literal
 
 import paper_results as paper
 from harness.cli import OneLineParser
 
 PAPER_TASKS, PAPER_DISTS = paper.TASKS, paper.DISTS
+
+Noise = Literal["shared", "per_member"]
+NOISE_MODES: tuple[Noise, ...] = ("shared", "per_member")
+DEFAULT_NOISE: Noise = "per_member"
+"""A group's noise mode unless told otherwise (``--group-noise``; :mod:`harness.streams`)."""
 
 
 class UsageError(ValueError):
@@ -63,7 +68,7 @@ class Config:
     fused_adam: bool = False
     keep_buffer: bool = False
     precision: str = "fp32"
-    group_noise: str = "per_member"
+    group_noise: str = DEFAULT_NOISE
 
     @property
     def variant(self) -> str:
@@ -142,7 +147,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     a(
         "--group-noise",
-        choices=("per_member", "shared"),
+        choices=NOISE_MODES,
         default=d.group_noise,
         help="--seeds: per_member draws each run's noise from its own seed's stream; "
         "shared: one draw for all runs",

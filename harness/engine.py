@@ -52,6 +52,7 @@ from tianshou.data import Batch, ReplayBuffer
 from tianshou.data.stats import InfoStats, TimingStats
 
 from harness import tianshou_compat as compat
+from harness.batches import gather_batch
 from harness.collect import StepCollector
 from harness.config import Config
 from harness.driver import Driver, Run, launch
@@ -66,7 +67,8 @@ from harness.policy import (
 from harness.runfiles import member_configs
 from harness.runstate import Counters
 from harness.seeding import derive_seed, seed_everything
-from harness.update import GroupedSAC, GroupedStats, default_generator, gather_batch
+from harness.streams import stream_after_build
+from harness.update import GroupedSAC, GroupedStats
 
 
 @dataclass
@@ -81,14 +83,6 @@ class Member:
     train_collector: StepCollector
     test_collector: NoGradCollector
     initial_alpha: float
-
-
-def stream_after_build(device: torch.device) -> torch.Generator:
-    """A generator in the state torch's global generator of ``device`` has now: right after
-    a member is built, the stream its group of one draws its policy noise from."""
-    generator = torch.Generator(device=device)
-    generator.set_state(default_generator(device).get_state())
-    return generator
 
 
 def _stats_of(stats: GroupedStats, k: int) -> dict[str, float | None]:
@@ -240,7 +234,7 @@ class Engine(Driver):
     def refill(self, runs: list[Run], n: int) -> None:
         """Step the listed members ``n`` times with their current policies."""
         for _ in range(n):
-            acts, _ = self._actions()
+            acts, _, _ = self._actions()
             for run in runs:
                 self.members[run.index].train_collector.step(acts[run.index])
                 run.state.added += 1
@@ -248,13 +242,13 @@ class Engine(Driver):
     # -- one env step -------------------------------------------------------------------
     def step(self) -> None:
         """One env step of every running member, then ``updates_per_step`` group updates."""
-        acts, ok = self._actions()
+        acts, ok, failures = self._actions()
         for m in self.members:
             if not m.run.running:
                 continue
             if not ok[m.run.index]:
                 default = "non-finite distribution parameters while collecting"
-                self.diverge(m.run, self.group.failures.pop(m.run.index, default))
+                self.diverge(m.run, failures[m.run.index] or default)
                 continue
             self._collect(m, acts[m.run.index])
         for _ in range(int(self.cfg.updates_per_step)):
@@ -266,14 +260,15 @@ class Engine(Driver):
             self.update_step += 1
 
     @torch.no_grad()
-    def _actions(self) -> tuple[np.ndarray, list[bool]]:
-        """A stochastic action ``[K, 1, A]`` for every member's last observation and the
-        per-member flags of finite parameters and a working sampler."""
+    def _actions(self) -> tuple[np.ndarray, list[bool], list[str | None]]:
+        """A stochastic action ``[K, 1, A]`` for every member's last observation, the
+        per-member flags of finite parameters and a working sampler, and each sampler's
+        error (``None``: none)."""
         obs = np.stack([self._last_obs(m) for m in self.members])
         obs_t = torch.as_tensor(obs, device=self.device, dtype=torch.float32)
         raw1, raw2 = self.group.actor_raw(obs_t)
-        act, _, ok = self.group.sample(raw1, raw2, self.group.check_finite)
-        return act.cpu().numpy(), ok.cpu().tolist()
+        sample = self.group.sample(raw1, raw2, self.group.check_finite)
+        return sample.act.cpu().numpy(), sample.ok.cpu().tolist(), sample.failures
 
     @staticmethod
     def _last_obs(m: Member) -> np.ndarray:
@@ -328,8 +323,7 @@ class Engine(Driver):
                 continue
             losses = ", ".join(f"{k} {v}" for k, v in values.items() if k != "alpha")
             default = f"non-finite loss, gradient or distribution parameter ({losses})"
-            self.diverge(run, self.group.failures.pop(run.index, default))
-        self.group.failures.clear()
+            self.diverge(run, stats.failures[run.index] or default)
 
     # -- evaluation ---------------------------------------------------------------------
     def _evaluate(self, m: Member, initial: bool = False) -> None:

@@ -294,7 +294,10 @@ def test_members_match_their_reference_runs(
                 ref.run.buffer.get(np.arange(n), key), m.run.buffer.get(np.arange(n), key)
             )
         np.testing.assert_allclose(
-            m.run.buffer.obs[:n], ref.run.buffer.obs[:n], rtol=tolerance(updates), atol=tolerance(updates)
+            m.run.buffer.obs[:n],
+            ref.run.buffer.obs[:n],
+            rtol=tolerance(updates),
+            atol=tolerance(updates),
         )
         d_ref, d_group = Path(ref.run.files.dir), Path(m.run.files.dir)
         assert_rows_close(
