@@ -45,7 +45,7 @@ def profile_table(k: int, dist: str, updates: int, warmup: int, rows: int) -> st
     with tempfile.TemporaryDirectory() as logdir:
         engine = Engine(config_for(variant, s, logdir), list(range(k)))
         engine.start()
-        buffers = [m.buffer for m in engine.members]
+        buffers = [run.buffer for run in engine.runs]
         indices = [b.sample_indices(s.batch_size) for b in buffers]
         batch = gather_batch(buffers, indices, engine.device)
         for _ in range(20):

@@ -170,6 +170,7 @@ def config_for(v: Variant, s: Settings, logdir: str) -> Config:
         reference_update=v.kind == "reference",
         fused_adam=v.fused,
         precision=v.precision,
+        group_noise=v.noise,
     )
 
 
@@ -279,16 +280,19 @@ def measure_reference(v: Variant, s: Settings, logdir: str) -> dict[str, Any]:
     cfg = config_for(v, s, logdir)
     os.makedirs(cfg.run_dir)  # what mujoco_sac.py's directory rules leave behind
     run = ReferenceRun(cfg)
-    trainer = run.start()
+    run.run.log.open(None)  # as ``train()`` opens it
     try:
+        run.start()
+        trainer = run.trainer
+        assert trainer is not None
         if s.burn_in > 0:
             cfg.epoch_steps = s.burn_in
-            run.epoch(trainer)
+            run.train_epoch()
         cfg.epoch_steps = s.steps
         eval_before = trainer.eval_time
-        timing = timed(lambda: run.epoch(trainer))
+        timing = timed(run.train_epoch)
     finally:
-        run.record.close_logger()
+        run.run.log.close()
     timing["eval"] = trainer.eval_time - eval_before
     timing["wall"] -= timing["eval"]
     return timing
@@ -300,9 +304,9 @@ def measure_engine(v: Variant, s: Settings, logdir: str) -> dict[str, Any]:
     from harness.engine import Engine
 
     cfg = config_for(v, s, logdir)
-    engine = Engine(cfg, list(range(s.seed, s.seed + v.members)), v.noise)  # type: ignore[arg-type]
-    for m in engine.members:
-        m.record.open_logger(None)
+    engine = Engine(cfg, list(range(s.seed, s.seed + v.members)))
+    for run in engine.runs:
+        run.log.open(None)
     try:
         engine.start()
         for _ in range(s.burn_in):
@@ -314,9 +318,9 @@ def measure_engine(v: Variant, s: Settings, logdir: str) -> dict[str, Any]:
 
         timing = timed(steps)
     finally:
-        for m in engine.members:
-            m.record.close_logger()
-    stopped = [m.record.cfg.seed for m in engine.members if not m.record.running]
+        for run in engine.runs:
+            run.log.close()
+    stopped = [run.cfg.seed for run in engine.runs if not run.running]
     if stopped:
         raise RuntimeError(f"{v.label}: the runs of seeds {stopped} diverged while measured")
     return timing

@@ -88,12 +88,30 @@ def cut_episode(buffer: ReplayBuffer) -> None:
     buffer._ep_start_idx = buffer._insertion_idx
 
 
+def episode_bookkeeping(buffer: ReplayBuffer) -> tuple[float, int, int]:
+    """The episode in flight: its return and length so far and its first slot."""
+    return float(buffer._ep_return), int(buffer._ep_len), int(buffer._ep_start_idx)
+
+
+def next_observation(collector: Any) -> Any:
+    """The observation a Tianshou ``Collector`` acts on next."""
+    return collector._pre_collect_obs_RO
+
+
 # ----------------------------------------------------------------------------- optimisers, alpha
 
 
 def torch_optimizer(wrapper: Any) -> torch.optim.Optimizer:
     """The ``torch.optim`` object inside an ``Algorithm.Optimizer`` wrapper or ``AutoAlpha``."""
     return wrapper._optim
+
+
+def torch_optimizers(algo: SAC) -> list[torch.optim.Optimizer]:
+    """Every ``torch.optim`` object of ``algo``, in its order, an automatic alpha's last."""
+    optims = [wrapper._optim for wrapper in algo._optimizers]
+    if isinstance(algo.alpha, AutoAlpha):
+        optims.append(algo.alpha._optim)
+    return optims
 
 
 def clips_gradients(wrapper: Any) -> bool:

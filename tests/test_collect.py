@@ -17,6 +17,7 @@ import pytest
 import torch
 from tianshou.data import Batch, Collector, ReplayBuffer
 
+from harness import tianshou_compat as compat
 from harness.collect import StepCollector
 from harness.config import Config
 from harness.envs import envpool_available, make_envs, seed_action_spaces
@@ -121,19 +122,14 @@ def test_step_collector_stores_what_tianshou_stores(backend: str, truncate: bool
     assert episodes >= 5  # episode ends were exercised
     assert (lean.collect_step, lean.collect_episode) == (ref.collect_step, ref.collect_episode)
     a, b = ref.buffer, lean.buffer
-    assert (len(a), a._insertion_idx, a._ep_len, a._ep_start_idx) == (
-        len(b),
-        b._insertion_idx,
-        b._ep_len,
-        b._ep_start_idx,
-    )
-    assert a._ep_return == b._ep_return
-    ref_arrays, lean_arrays = leaves(a._meta), leaves(b._meta)
+    assert (len(a), compat.insertion_index(a)) == (len(b), compat.insertion_index(b))
+    assert compat.episode_bookkeeping(a) == compat.episode_bookkeeping(b)
+    ref_arrays, lean_arrays = leaves(compat.stored(a)), leaves(compat.stored(b))
     assert list(ref_arrays) == list(lean_arrays)  # same keys, same order
     for key, value in ref_arrays.items():
         assert lean_arrays[key].dtype == value.dtype, key
         np.testing.assert_array_equal(lean_arrays[key], value, err_msg=key)
-    np.testing.assert_array_equal(lean.obs, ref._pre_collect_obs_RO)
+    np.testing.assert_array_equal(lean.obs, compat.next_observation(ref))
     if truncate:
         assert a.truncated.any()
     assert a.terminated.any() or truncate

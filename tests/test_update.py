@@ -29,6 +29,7 @@ import torch
 from tianshou.algorithm import SAC
 from tianshou.data import Batch, ReplayBuffer
 
+from harness import tianshou_compat as compat
 from harness.batches import GroupBatch, gather_batch
 from harness.config import Config
 from harness.envs import EnvBundle
@@ -93,9 +94,7 @@ def losses(stats: Any) -> np.ndarray:
 def sac_state(algo: SAC) -> dict[str, Any]:
     """Parameters, targets, log alpha and every Adam state of a single run (alpha's too)."""
     state = {k: v.detach().clone() for k, v in algo.state_dict().items() if k != "_optimizers"}
-    optims = [w._optim for w in algo._optimizers]
-    if hasattr(algo.alpha, "_optim"):
-        optims.append(algo.alpha._optim)
+    optims = compat.torch_optimizers(algo)
     for i, optim in enumerate(optims):
         for j, s in optim.state_dict()["state"].items():
             for key, value in s.items():
@@ -109,9 +108,7 @@ def group_member_state(group: GroupedSAC, k: int, algo: SAC) -> dict[str, Any]:
     ``algo``'s optimisers (``algo``, a harness algorithm of the same variant, gives only the
     parameter order)."""
     state = group.member_state_dict(k)
-    optims = [w._optim for w in algo._optimizers]
-    if hasattr(algo.alpha, "_optim"):
-        optims.append(algo.alpha._optim)
+    optims = compat.torch_optimizers(algo)
     links = {id(link.member): link for link in optim_links(group, algo)}
     for i, optim in enumerate(optims):
         link = links[id(optim)]
@@ -302,9 +299,7 @@ def load_member(algo: SAC, state: dict[str, Any]) -> None:
     ``SAC.load_state_dict`` and ``torch.optim.Optimizer.load_state_dict``)."""
     params = {k: v for k, v in state.items() if not k.startswith("optim")}
     algo.load_state_dict({**algo.state_dict(), **params})
-    optims = [w._optim for w in algo._optimizers]
-    if hasattr(algo.alpha, "_optim"):
-        optims.append(algo.alpha._optim)
+    optims = compat.torch_optimizers(algo)
     for i, optim in enumerate(optims):
         saved = optim.state_dict()
         prefix = f"optim{i}."
