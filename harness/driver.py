@@ -70,9 +70,9 @@ class Run:
 class Driver:
     """The loop of :func:`launch` over the path's runs (see the module docstring).
 
-    A path sets :attr:`runs` and implements :meth:`start`, :meth:`train_epoch`,
-    :meth:`counters`, :meth:`set_counters`, :meth:`model_state`, :meth:`load_model_state`,
-    :meth:`refill`, :meth:`policy_state` and, where it has one, :meth:`stopped`.
+    A path fills :attr:`runs` (:meth:`make_run`) and implements :meth:`start`,
+    :meth:`train_epoch`, :meth:`counters`, :meth:`set_counters`, :meth:`model_state`,
+    :meth:`load_model_state`, :meth:`refill`, :meth:`policy_state`, and the hooks it needs.
     """
 
     ENGINE = ""
@@ -103,13 +103,11 @@ class Driver:
             placement=Placement.of(self.device, self.threads, envs),
         )
 
-    # -- what a path supplies ------------------------------------------------------------
-    def start(self) -> None:
-        """Fresh start: warm-up and initial evaluation of every run."""
+    # -- what a path supplies (see the class docstring) ---------------------------------
+    def start(self) -> None:  # warm-up and initial evaluation of every run
         raise NotImplementedError
 
-    def train_epoch(self) -> None:
-        """One epoch of every running run, its evaluations included."""
+    def train_epoch(self) -> None:  # one epoch of every running run, evaluations included
         raise NotImplementedError
 
     def counters(self) -> Counters:
@@ -124,16 +122,14 @@ class Driver:
     def load_model_state(self, model: dict[str, Any]) -> None:
         raise NotImplementedError
 
-    def refill(self, runs: list[Run], n: int) -> None:
-        """Store ``n`` steps drawn from the current policy into each of ``runs``' buffers."""
+    def refill(self, runs: list[Run], n: int) -> None:  # n draws of pi into each buffer
         raise NotImplementedError
 
-    def policy_state(self, run: Run) -> dict[str, Any]:
-        """Run ``run``'s ``policy.state_dict()`` (what ``policy_*.pt`` stores)."""
+    def policy_state(self, run: Run) -> dict[str, Any]:  # what policy_*.pt stores
         raise NotImplementedError
 
     def stopped(self, run: Run) -> None:
-        """Run ``run`` stopped (diverged): the path stops training it."""
+        """Run ``run`` diverged: the path stops training it."""
 
     def restored(self, run: Run) -> None:
         """Run ``run`` goes on from a checkpoint: its buffer is back (before any refill)."""
@@ -242,22 +238,10 @@ class Driver:
             "counters": self.counters().to_dict(),
             "wall": self.wall(),
             "rng": rng_state(),
-            "members": [self._run_checkpoint(r) for r in self.runs],
+            "members": [run_checkpoint(r, self.cfg.checkpoint_buffer) for r in self.runs],
             "model": self.model_state(),
         }
         ckpt.save(runfiles.checkpoint_path(self.cfg, self.seeds), state)
-
-    def _run_checkpoint(self, run: Run) -> dict[str, Any]:
-        keep_buffer = self.cfg.checkpoint_buffer
-        if keep_buffer and run.running:  # a stopped run's buffer is not needed again
-            run.chunks.save_new(run.buffer, run.state.added)
-        return {
-            "seed": run.cfg.seed,
-            **run.state.to_checkpoint(),
-            "buffer_rng": compat.sampler_state(run.buffer),
-            "action_space_rng": [s.np_random.bit_generator.state for s in run.spaces],
-            "chunks": run.chunks.state(run.buffer) if keep_buffer else None,
-        }
 
     def resume(self, state: dict[str, Any]) -> None:
         """Everything :meth:`save_checkpoint` kept; buffers the checkpoint did not keep are
@@ -268,11 +252,11 @@ class Driver:
         self.wall_offset = state["wall"]
         refill = []
         for run, saved in zip(self.runs, state["members"], strict=True):
-            self._restore_run(run, saved, counters.env_step)
+            restore_run(run, saved, counters.env_step)
             if not run.running:
                 self.stopped(run)
                 continue
-            if self._restore_buffer(run, saved):
+            if restore_buffer(run, saved, self.cfg.checkpoint_buffer):
                 refill.append(run)
             self.restored(run)
         set_rng_state(state["rng"])
@@ -284,31 +268,45 @@ class Driver:
                 run.state.refill_steps += n
         runlog.resumed(self.cfg.run_dir, counters)
 
-    @staticmethod
-    def _restore_run(run: Run, saved: dict[str, Any], env_step: int) -> None:
-        """A run whose ``result.json`` says diverged stays diverged (also when the checkpoint
-        predates the divergence); a running one becomes unfinished again (``result.json``
-        removed, rows after ``env_step`` dropped)."""
-        run.state = RunState.from_checkpoint(saved)
-        for space, rng in zip(run.spaces, saved["action_space_rng"], strict=True):
-            space.np_random.bit_generator.state = rng
-        done = run.files.recorded_result() if run.running else None
-        if done is not None and done.get("status") == "diverged":
-            run.state.status, run.state.reason = "diverged", done.get("reason")
-            run.state.stop_step = done["last_step"]
-        if run.running:
-            run.files.remove_result()
-            run.log.progress.truncate_after(env_step)
 
-    def _restore_buffer(self, run: Run, saved: dict[str, Any]) -> bool:
-        """Rebuild the buffer from the chunks and its sampler's state; whether it must be
-        refilled instead (the checkpoint kept no buffer)."""
-        refill = saved["chunks"] is None or not self.cfg.checkpoint_buffer
-        if not refill:
-            run.chunks.restore(saved["chunks"], run.buffer)
-            compat.cut_episode(run.buffer)
-        compat.set_sampler_state(run.buffer, saved["buffer_rng"])
-        return refill
+def run_checkpoint(run: Run, keep_buffer: bool) -> dict[str, Any]:
+    """What the checkpoint keeps of ``run``; first its buffer's new chunk (``keep_buffer``)."""
+    if keep_buffer and run.running:  # a stopped run's buffer is not needed again
+        run.chunks.save_new(run.buffer, run.state.added)
+    return {
+        "seed": run.cfg.seed,
+        **run.state.to_checkpoint(),
+        "buffer_rng": compat.sampler_state(run.buffer),
+        "action_space_rng": [s.np_random.bit_generator.state for s in run.spaces],
+        "chunks": run.chunks.state(run.buffer) if keep_buffer else None,
+    }
+
+
+def restore_run(run: Run, saved: dict[str, Any], env_step: int) -> None:
+    """A run whose ``result.json`` says diverged stays diverged (also when the checkpoint
+    predates the divergence); a running one becomes unfinished again (``result.json``
+    removed, rows after ``env_step`` dropped)."""
+    run.state = RunState.from_checkpoint(saved)
+    for space, rng in zip(run.spaces, saved["action_space_rng"], strict=True):
+        space.np_random.bit_generator.state = rng
+    done = run.files.recorded_result() if run.running else None
+    if done is not None and done.get("status") == "diverged":
+        run.state.status, run.state.reason = "diverged", done.get("reason")
+        run.state.stop_step = done["last_step"]
+    if run.running:
+        run.files.remove_result()
+        run.log.progress.truncate_after(env_step)
+
+
+def restore_buffer(run: Run, saved: dict[str, Any], keep_buffer: bool) -> bool:
+    """Rebuild the buffer from the chunks and its sampler's state; whether it must be
+    refilled instead (the checkpoint kept no buffer)."""
+    refill = saved["chunks"] is None or not keep_buffer
+    if not refill:
+        run.chunks.restore(saved["chunks"], run.buffer)
+        compat.cut_episode(run.buffer)
+    compat.set_sampler_state(run.buffer, saved["buffer_rng"])
+    return refill
 
 
 def launch(path: type[Driver], cfg: Config, seeds: Sequence[int]) -> int:

@@ -108,6 +108,73 @@ def any_null(value: Any, idx: np.ndarray | slice) -> bool:
     return bool(np.any(pd.isnull(value)))
 
 
+def build_member(driver: Driver, index: int, cfg: Config) -> tuple[Any, Member]:
+    """Member ``index``: seeded, then its envs, algorithm and buffer (this order fixes every
+    stream of seed ``cfg.seed``); the algorithm goes into the group."""
+    seed_everything(cfg.seed)
+    envs = make_envs(cfg.task, cfg.seed, min(cfg.test_episodes, 10), cfg.envpool)
+    algo = build_algorithm(cfg, envs, driver.device)
+    buffer = ReplayBuffer(cfg.buffer_size, random_seed=derive_seed(cfg.seed, "buffer"))
+    member = Member(
+        run=driver.make_run(index, cfg, buffer, envs),
+        envs=envs,
+        policy=algo.policy,
+        train_collector=StepCollector(algo.policy, envs.train, buffer),
+        test_collector=evaluation_collector(algo.policy, envs.test),
+        initial_alpha=algo.alpha.value,
+    )
+    return algo, member
+
+
+def last_obs(m: Member) -> np.ndarray:
+    """The observation member ``m`` acts on next (zeros for a stopped member)."""
+    obs = m.train_collector.obs
+    if m.run.running and obs is not None:
+        return obs
+    return np.zeros((1, *m.envs.observation_space.shape))
+
+
+def new_data_has_null(run: Run, start: int) -> bool:
+    """Tianshou's ``buffer.hasnull()`` check, each transition once: the whole buffer at
+    the first step, then only the new transition."""
+    stored = compat.stored(run.buffer)
+    if not run.state.null_checked:
+        run.state.null_checked = True
+        return any_null(stored, slice(0, len(run.buffer)))
+    return any_null(stored, np.array([start % run.buffer.maxsize]))
+
+
+def info_stats(m: Member, wall: float, update_step: int) -> InfoStats:
+    """The ``info/`` scalars Tianshou's trainer writes at the end of an epoch."""
+    state, train, test = m.run.state, m.train_collector, m.test_collector
+    timing = TimingStats(
+        total_time=wall,
+        train_time=state.train_time,
+        train_time_collect=train.collect_time,
+        train_time_update=max(0.0, state.train_time - train.collect_time),
+        test_time=state.test_time,
+        update_speed=train.collect_step / max(state.train_time, 1e-9),
+    )
+    return InfoStats(
+        update_step=update_step,
+        best_score=state.best["score"],
+        best_reward=state.best["reward"],
+        best_reward_std=state.best["reward_std"],
+        train_step=train.collect_step,
+        train_episode=train.collect_episode,
+        test_step=test.collect_step,
+        test_episode=test.collect_episode,
+        timing=timing,
+    )
+
+
+def progress_bar(steps: int, epoch: int) -> Any:
+    """``--progress-bar``: a tqdm bar over an epoch's env steps (on stderr)."""
+    from tqdm import tqdm
+
+    return tqdm(total=steps, desc=f"Epoch #{epoch}", unit="step", dynamic_ncols=True)
+
+
 class Engine(Driver):
     """K runs of ``cfg`` with ``seeds`` trained together (see the module docstring)."""
 
@@ -118,7 +185,7 @@ class Engine(Driver):
         self.members: list[Member] = []
         algos, generators = [], []
         for i, c in enumerate(member_configs(cfg, self.seeds)):
-            algo, member = self._build_member(i, c)
+            algo, member = build_member(self, i, c)
             self.members.append(member)
             self.runs.append(member.run)
             algos.append(algo)
@@ -132,23 +199,6 @@ class Engine(Driver):
             fused_adam=cfg.fused_adam,
         )
         self.env_step = self.epoch = self.update_step = 0
-
-    def _build_member(self, index: int, cfg: Config) -> tuple[Any, Member]:
-        """Member ``index``: seeded, then its envs, algorithm and buffer (this order fixes every
-        stream of seed ``cfg.seed``); the algorithm goes into the group."""
-        seed_everything(cfg.seed)
-        envs = make_envs(cfg.task, cfg.seed, min(cfg.test_episodes, 10), cfg.envpool)
-        algo = build_algorithm(cfg, envs, self.device)
-        buffer = ReplayBuffer(cfg.buffer_size, random_seed=derive_seed(cfg.seed, "buffer"))
-        member = Member(
-            run=self.make_run(index, cfg, buffer, envs),
-            envs=envs,
-            policy=algo.policy,
-            train_collector=StepCollector(algo.policy, envs.train, buffer),
-            test_collector=evaluation_collector(algo.policy, envs.test),
-            initial_alpha=algo.alpha.value,
-        )
-        return algo, member
 
     # -- the path's part of the driver --------------------------------------------------
     def counters(self) -> Counters:
@@ -182,7 +232,7 @@ class Engine(Driver):
         """One epoch of every running member (the last one shorter, so that training stops
         at ``--total-steps``), the parameter check and the evaluations."""
         steps = self.cfg.epoch_length(self.env_step)
-        bar = self._progress_bar(steps)
+        bar = progress_bar(steps, self.epoch + 1) if self.cfg.progress_bar else None
         for _ in range(steps):
             t, running = time.time(), self.running()
             self.step()
@@ -201,14 +251,6 @@ class Engine(Driver):
         for m in self.members:
             if m.run.running:
                 self._evaluate(m)
-
-    def _progress_bar(self, steps: int) -> Any:
-        """``--progress-bar``: a tqdm bar over the epoch's env steps (on stderr)."""
-        if not self.cfg.progress_bar:
-            return None
-        from tqdm import tqdm
-
-        return tqdm(total=steps, desc=f"Epoch #{self.epoch + 1}", unit="step", dynamic_ncols=True)
 
     def model_state(self) -> dict[str, Any]:
         g = self.group
@@ -264,19 +306,11 @@ class Engine(Driver):
         """A stochastic action ``[K, 1, A]`` for every member's last observation, the
         per-member flags of finite parameters and a working sampler, and each sampler's
         error (``None``: none)."""
-        obs = np.stack([self._last_obs(m) for m in self.members])
+        obs = np.stack([last_obs(m) for m in self.members])
         obs_t = torch.as_tensor(obs, device=self.device, dtype=torch.float32)
         raw1, raw2 = self.group.actor_raw(obs_t)
         sample = self.group.sample(raw1, raw2, self.group.check_finite)
         return sample.act.cpu().numpy(), sample.ok.cpu().tolist(), sample.failures
-
-    @staticmethod
-    def _last_obs(m: Member) -> np.ndarray:
-        """The observation member ``m`` acts on next (zeros for a stopped member)."""
-        obs = m.train_collector.obs
-        if m.run.running and obs is not None:
-            return obs
-        return np.zeros((1, *m.envs.observation_space.shape))
 
     def _collect(self, m: Member, act: np.ndarray) -> None:
         """Step member ``m``'s env with ``act`` into its buffer; check the transition."""
@@ -285,18 +319,8 @@ class Engine(Driver):
         m.train_collector.step(act)
         run.state.added += 1
         run.log.training(m.train_collector.stats, self.env_step + 1)
-        if self._new_data_has_null(run, start):
+        if new_data_has_null(run, start):
             self.diverge(run, f"Encountered NaNs in buffer after {self.env_step} steps")
-
-    @staticmethod
-    def _new_data_has_null(run: Run, start: int) -> bool:
-        """Tianshou's ``buffer.hasnull()`` check, each transition once: the whole buffer at
-        the first step, then only the new transition."""
-        stored = compat.stored(run.buffer)
-        if not run.state.null_checked:
-            run.state.null_checked = True
-            return any_null(stored, slice(0, len(run.buffer)))
-        return any_null(stored, np.array([start % run.buffer.maxsize]))
 
     def _update(self) -> None:
         """One ``GroupedSAC.update`` on every running member's own mini-batch (a stopped
@@ -341,30 +365,7 @@ class Engine(Driver):
         self.improve_best(run, test, force=initial)
         self.evaluated(run, test, m.initial_alpha, tensorboard=True)
         if not initial:
-            run.log.info(self._info(m), self.epoch)
-
-    def _info(self, m: Member) -> InfoStats:
-        """The ``info/`` scalars Tianshou's trainer writes at the end of an epoch."""
-        state, train, test = m.run.state, m.train_collector, m.test_collector
-        timing = TimingStats(
-            total_time=self.wall(),
-            train_time=state.train_time,
-            train_time_collect=train.collect_time,
-            train_time_update=max(0.0, state.train_time - train.collect_time),
-            test_time=state.test_time,
-            update_speed=train.collect_step / max(state.train_time, 1e-9),
-        )
-        return InfoStats(
-            update_step=self.update_step,
-            best_score=state.best["score"],
-            best_reward=state.best["reward"],
-            best_reward_std=state.best["reward_std"],
-            train_step=train.collect_step,
-            train_episode=train.collect_episode,
-            test_step=test.collect_step,
-            test_episode=test.collect_episode,
-            timing=timing,
-        )
+            run.log.info(info_stats(m, self.wall(), self.update_step), self.epoch)
 
 
 def execute(cfg: Config, seeds: Sequence[int]) -> int:
