@@ -13,10 +13,9 @@ load.
 from __future__ import annotations
 
 import sys
-import types
 from collections.abc import Sequence
 
-from harness.exits import EXIT_INTERRUPTED, EXIT_USAGE
+from harness.exits import EXIT_INTERRUPTED, EXIT_USAGE, TianshouVersionError
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -25,9 +24,6 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     # Tianshou imports Ray (~0.5 s) for its RayVectorEnv, which a training process never uses.
     sys.modules.setdefault("ray", None)  # type: ignore[arg-type]
-    # TensorBoard loads TensorFlow (seconds) when it is installed, to use its file layer; its
-    # own stub writes the same event files. TensorFlow then loads only for Beta-AD on TFP.
-    sys.modules.setdefault("tensorboard.compat.notf", types.ModuleType("notf"))
     try:
         command = parse_command(argv)
         from harness.checkpoint import CheckpointError
@@ -43,6 +39,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         except CheckpointError as exc:
             raise UsageError(str(exc)) from None
     except UsageError as exc:
+        print(f"mujoco_sac.py: error: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    except TianshouVersionError as exc:
         print(f"mujoco_sac.py: error: {exc}", file=sys.stderr)
         return EXIT_USAGE
     except MemoryError:

@@ -43,4 +43,10 @@ EXIT_DIVERGED = 3
 EXIT_INTERRUPTED = 130
 """Interrupted by SIGINT (Ctrl-C): 128 + signal number 2."""
 
-__all__ = ["EXIT_DIVERGED", "EXIT_INTERRUPTED", "EXIT_OK", "EXIT_USAGE"]
+
+class TianshouVersionError(ImportError):
+    """The installed Tianshou is not the release :mod:`harness.tianshou_compat` was written
+    against (exit code 2, one line)."""
+
+
+__all__ = ["EXIT_DIVERGED", "EXIT_INTERRUPTED", "EXIT_OK", "EXIT_USAGE", "TianshouVersionError"]

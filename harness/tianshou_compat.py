@@ -22,14 +22,11 @@ from tianshou.algorithm.modelfree.sac import AutoAlpha
 from tianshou.data import Batch, ReplayBuffer
 from tianshou.trainer import OffPolicyTrainer
 
+from harness.exits import TianshouVersionError
 from harness.runstate import Counters
 
 TIANSHOU_VERSION = "2.0.1"
 """The release whose private names this module was written against."""
-
-
-class TianshouVersionError(ImportError):
-    """The installed Tianshou is not the release this module was written against."""
 
 
 if tianshou.__version__ != TIANSHOU_VERSION:

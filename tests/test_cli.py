@@ -218,3 +218,24 @@ def test_memory_check_counts_every_member_of_a_group() -> None:
     parse_command(["--seed", "0", "--buffer-size", size])
     with pytest.raises(UsageError, match=r"x 5 runs needs about .* GiB of memory available"):
         parse_command(["--seeds", "0", "1", "2", "3", "4", "--buffer-size", size])
+
+
+def test_another_tianshou_release_exits_2_with_one_line(tmp_path: Path) -> None:
+    """The private names of Tianshou the harness uses are checked against its release."""
+    import subprocess
+    import sys
+
+    args = [*TINY, "--logdir", str(tmp_path)]
+    code = (
+        "import sys, tianshou; tianshou.__version__ = '9.9.9'; import mujoco_sac;"
+        "sys.exit(mujoco_sac.main(sys.argv[1:]))"
+    )
+    root = Path(__file__).parent.parent
+    proc = subprocess.run(
+        [sys.executable, "-c", code, *args], cwd=root, capture_output=True, text=True
+    )
+    assert proc.returncode == 2
+    lines = proc.stderr.strip().splitlines()
+    assert lines[-1].startswith("mujoco_sac.py: error: tianshou 9.9.9 is installed")
+    assert "Traceback" not in proc.stderr
+    assert not list(tmp_path.rglob("progress.csv"))
