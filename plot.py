@@ -59,7 +59,7 @@ import math
 import re
 import sys
 import warnings
-from collections.abc import Iterable, Iterator, Sequence
+from collections.abc import Iterable, Iterator, Mapping, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -435,6 +435,49 @@ def _fmt_steps(step: int) -> str:
     return f"{step / 1000:g}k" if step >= 1000 else str(step)
 
 
+_SUPERSCRIPT = str.maketrans("0123456789-", "⁰¹²³⁴⁵⁶⁷⁸⁹⁻")
+
+
+def fmt_horizon(step: int, latex: bool = False) -> str:
+    """An env step in the paper's style: ``15000`` -> ``1.5×10⁴``, ``10**6`` -> ``10⁶``.
+
+    ``latex=True`` gives ``$1.5\\times10^{4}$``. Steps below 10 are printed as they are.
+    """
+    step = int(step)
+    if step < 10:
+        return f"${step}$" if latex else str(step)
+    e = int(math.floor(math.log10(step)))
+    mant = f"{step / 10**e:.6g}"
+    if latex:
+        return "$" + ("" if mant == "1" else mant + r"\times") + f"10^{{{e}}}$"
+    return ("" if mant == "1" else mant + "×") + "10" + str(e).translate(_SUPERSCRIPT)
+
+
+def column_horizon(table: dict[str, dict[str, Cell]], variant: str) -> int | None:
+    """The env step of every final evaluation of ``variant`` in ``table``, if they share one.
+
+    ``None`` when the variant has no cell or its seeds end at different steps.
+    """
+    steps = {s for row in table.values() if variant in row for s in row[variant].final_steps}
+    return steps.pop() if len(steps) == 1 else None
+
+
+def _column_name(
+    table: dict[str, dict[str, Cell]], variant: str, latex: bool = False
+) -> tuple[str, str]:
+    """(our column's header, the paper's column's header) with their horizons."""
+    steps = sorted(
+        {s for row in table.values() if variant in row for s in row[variant].final_steps}
+    )
+    if not steps:
+        ours = ""
+    elif len(steps) == 1:
+        ours = fmt_horizon(steps[0], latex)
+    else:  # seeds end at different steps: the range (each cell gives its smallest)
+        ours = f"{fmt_horizon(steps[0], latex)}–{fmt_horizon(steps[-1], latex)}"
+    return ours, fmt_horizon(paper.TOTAL_STEPS, latex)
+
+
 def _std_note(ddof: int) -> str:
     """Which std the numbers use, for captions and table notes."""
     if ddof == 0:
@@ -479,14 +522,22 @@ def table2_markdown(
     """
     head = ["Environment"]
     for v in variants:
-        head.append(paper.label(v))
+        ours_h, paper_h = _column_name(table, v)
+        head.append(f"{paper.label(v)} ({ours_h})" if ours_h else paper.label(v))
         if with_paper:
-            head.append(f"{paper.label(v)} (paper)")
+            head.append(f"{paper.label(v)} (paper, {paper_h})")
     lines = [
         f"**{title}** — final average return ± 2 std over seeds "
         f"(std: {_std_note(ddof)}; final = last evaluation of each seed; "
         "n = number of seeds, then the smallest final env step among them; "
-        "bold = best mean of the row"
+        "a column header gives the env step of the final returns of its seeds "
+        "(a range when they differ)"
+        + (
+            f"; the paper's columns are at {fmt_horizon(paper.TOTAL_STEPS)} steps"
+            if with_paper
+            else ""
+        )
+        + "; bold = best mean of the row"
         + (", separately for this run and for the paper's Table 2" if with_paper else "")
         + ").",
         "",
@@ -531,16 +582,19 @@ def table2_latex(
     sub = [""]
     for v in variants:
         name = _tex_escape(paper.label(v))
+        ours_h, paper_h = _column_name(table, v, latex=True)
         if with_paper:
             top.append(rf"\multicolumn{{2}}{{c}}{{\textbf{{{name}}}}}")
-            sub += ["ours", "paper"]
+            sub += [f"ours ({ours_h})" if ours_h else "ours", f"paper ({paper_h})"]
         else:
-            top.append(rf"\textbf{{{name}}}")
+            top.append(rf"\textbf{{{name}}} ({ours_h})" if ours_h else rf"\textbf{{{name}}}")
     if caption is None:
         caption = (
             r"Final average return $\pm$ $2$ standard deviations over seeds "
             f"({_std_note(ddof)}); in brackets: number of seeds and smallest final "
-            "environment step. Paper: Table 2 of the SAC-Beta paper."
+            "environment step; in the header: the environment step of the final returns "
+            "(ours: when all seeds of the column share it). Paper: Table 2 of the SAC-Beta "
+            f"paper, at {fmt_horizon(paper.TOTAL_STEPS, latex=True)} steps."
         )
 
     def val(m: float, s: float, bold: bool) -> str:
@@ -588,6 +642,10 @@ def table2_json(table: dict[str, dict[str, Cell]], ddof: int) -> dict[str, Any]:
         "std": _std_note(ddof),
         "ddof": ddof,
         "final": "test_return_mean of the last evaluation of each seed",
+        "paper_env_step": paper.TOTAL_STEPS,
+        "horizons": {
+            v: column_horizon(table, v) for v in sorted({v for row in table.values() for v in row})
+        },
         "tasks": {},
     }
     for task in ordered_tasks(set(table) | set(paper.TABLE2)):
@@ -766,6 +824,443 @@ def aggregate_markdown(agg: dict[str, Any]) -> str:
     return "\n".join(lines) + "\n"
 
 
+# ------------------------------------------------------------- the paper's claims
+
+#: The three claims of the paper (Results and Discussion, Conclusion) and the rules by which
+#: ``claims.md`` gives each a verdict. ``docs/claims.md`` quotes this text verbatim (a test
+#: checks it), so this constant is the one source of truth.
+CLAIM_RULES = """\
+Statistic: the probability of improvement P(X > Y) of rliable
+(`metrics.probability_of_improvement`: the Mann-Whitney U statistic of X's
+final returns against Y's, i.e. the share of seed pairs in which X's final
+return is higher, ties counting 1/2, averaged over tasks), with its 95%
+stratified percentile bootstrap CI [lo, hi] (seeds resampled within each
+task and variant; `--bootstrap-reps` and `--bootstrap-seed`, the settings
+of aggregate.md). The final return of a seed is the test_return_mean of
+its last recorded evaluation, at whatever env step that is: horizons may
+differ across variants, and every number names the env step of the final
+returns of each variant it uses. Diverged and unfinished runs count with
+their last evaluation (their numbers are given). A task enters a
+comparison when both variants have >= 2 seeds there; across tasks, each
+task keeps each variant's k lowest-numbered seeds, k being that variant's
+smallest seed count over those tasks. "The CI contains 0.5" means
+lo <= 0.5 <= hi. A comparison that cannot be made is listed as skipped and
+left out of the combinations below; a claim none of whose comparisons can
+be made is "not checked".
+
+Claim 1. SAC-Beta-AD and SAC-Beta-OMT perform alike: P(beta_ad > beta_omt).
+  supported    when the CI contains 0.5 and lies within [0.25, 0.75]
+               (lo >= 0.25 and hi <= 0.75);
+  contradicted when the CI excludes 0.5 (hi < 0.5 or lo > 0.5);
+  undecided    otherwise (the CI contains 0.5 but reaches beyond
+               [0.25, 0.75]: too few seeds to say).
+  The claim's verdict is this rule applied to the across-task CI; the
+  per-task verdicts are shown beside it.
+
+Claim 2. The Beta policies are competitive with SAC-TanhNormal:
+  P(beta_ad > tanh_normal) and P(beta_omt > tanh_normal), each:
+  supported    when hi >= 0.5 and lo >= 0.25 (not clearly worse and not
+               far worse; clearly better counts as competitive);
+  contradicted when hi < 0.5 (SAC-TanhNormal clearly better);
+  undecided    otherwise (hi >= 0.5 but lo < 0.25).
+  Each comparison's verdict is the rule applied to its across-task CI; the
+  claim's verdict combines the two: contradicted if either is
+  contradicted, supported if both are supported, else undecided.
+
+Claim 3. SAC-Normal fails on every task: on each task, P(X > normal) for
+  every bounded variant X present (beta_ad, beta_omt, tanh_normal):
+  supported on a task    when every CI has lo > 0.5;
+  contradicted on a task when some CI has hi < 0.5;
+  undecided on a task    otherwise.
+  The claim's verdict: supported if supported on every task present,
+  contradicted if contradicted on any, else undecided. The across-task
+  P(X > normal) is shown but not used. A separate check line per task, not
+  part of the verdict: whether SAC-Normal's mean final return lies inside
+  the paper's Table 2 cell for SAC-Normal, [mean - 2 std, mean + 2 std] as
+  printed (the paper's "+-" is two standard deviations over 5 seeds, at
+  10^6 steps; paper_results.TABLE2).
+"""
+
+SUPPORTED, CONTRADICTED, UNDECIDED, NOT_CHECKED = (
+    "supported",
+    "contradicted",
+    "undecided",
+    "not checked",
+)
+#: The bounded variants of claim 3 (actions inside [-1, 1] by construction).
+BOUNDED_DISTS = ("beta_ad", "beta_omt", "tanh_normal")
+#: Fewest seeds per variant and task for a comparison (as the aggregate statistics).
+CLAIM_MIN_SEEDS = 2
+
+
+def verdict_alike(ci: Sequence[float]) -> str:
+    """Claim 1's rule on the CI of P(X > Y): "alike" when it holds 0.5 inside [0.25, 0.75]."""
+    lo, hi = float(ci[0]), float(ci[1])
+    if hi < 0.5 or lo > 0.5:
+        return CONTRADICTED
+    return SUPPORTED if lo >= 0.25 and hi <= 0.75 else UNDECIDED
+
+
+def verdict_competitive(ci: Sequence[float]) -> str:
+    """Claim 2's rule on the CI of P(Beta > TanhNormal): not clearly worse, not far worse."""
+    lo, hi = float(ci[0]), float(ci[1])
+    if hi < 0.5:
+        return CONTRADICTED
+    return SUPPORTED if lo >= 0.25 else UNDECIDED
+
+
+def verdict_better(ci: Sequence[float]) -> str:
+    """Claim 3's rule on the CI of P(X > Normal): X clearly better, or Normal clearly better."""
+    lo, hi = float(ci[0]), float(ci[1])
+    if lo > 0.5:
+        return SUPPORTED
+    return CONTRADICTED if hi < 0.5 else UNDECIDED
+
+
+def combine_verdicts(verdicts: Iterable[str]) -> str:
+    """contradicted if any is, supported if all are (and there is one), else undecided.
+
+    ``not checked`` entries are left out; with none left the result is ``not checked``.
+    """
+    vs = [v for v in verdicts if v != NOT_CHECKED]
+    if not vs:
+        return NOT_CHECKED
+    if CONTRADICTED in vs:
+        return CONTRADICTED
+    return SUPPORTED if all(v == SUPPORTED for v in vs) else UNDECIDED
+
+
+ScoresByTask = Mapping[str, Sequence[float] | np.ndarray]
+
+
+@dataclass(frozen=True)
+class Comparison:
+    """P(x > y) on ``tasks`` with its bootstrap CI and the verdict of a claim's rule."""
+
+    x: str
+    y: str
+    tasks: tuple[str, ...]
+    point: float
+    ci: tuple[float, float]
+    verdict: str
+    n_x: int
+    n_y: int
+
+    @property
+    def key(self) -> str:
+        """``P(x > y)``."""
+        return f"P({self.x} > {self.y})"
+
+
+def probability_of_improvement(
+    x: ScoresByTask, y: ScoresByTask, reps: int = 2000, seed: int = 0
+) -> tuple[float, tuple[float, float], tuple[str, ...], int, int]:
+    """rliable's P(X > Y) over the tasks of both ``x`` and ``y``, with a 95% stratified CI.
+
+    ``x`` and ``y`` map a task to the final returns of its seeds (in seed order). Tasks
+    where either has fewer than :data:`CLAIM_MIN_SEEDS` are left out; each remaining task
+    keeps each side's first ``k`` scores, ``k`` = that side's smallest count. The
+    bootstrap seeds numpy's global RNG with ``seed`` (restored afterwards), as
+    :func:`aggregate_statistics` does, so a P over the same tasks equals aggregate.md's.
+    Returns ``(point, (lo, hi), tasks, k_x, k_y)``; raises ``ValueError`` with no task.
+    """
+    from rliable import library as rly
+    from rliable import metrics
+
+    tasks = [t for t in x if t in y and min(len(x[t]), len(y[t])) >= CLAIM_MIN_SEEDS]
+    if not tasks:
+        raise ValueError(f"no task with >= {CLAIM_MIN_SEEDS} seeds of both")
+    kx, ky = min(len(x[t]) for t in tasks), min(len(y[t]) for t in tasks)
+    sx = np.stack([np.asarray(x[t], dtype=float)[:kx] for t in tasks], axis=1)
+    sy = np.stack([np.asarray(y[t], dtype=float)[:ky] for t in tasks], axis=1)
+    with _global_numpy_seed(seed):
+        pt, iv = rly.get_interval_estimates(
+            {"p": [sx, sy]},
+            lambda a, b: np.array([metrics.probability_of_improvement(a, b)]),
+            reps=reps,
+        )
+    lo, hi = float(np.ravel(iv["p"])[0]), float(np.ravel(iv["p"])[1])
+    return float(np.ravel(pt["p"])[0]), (lo, hi), tuple(tasks), kx, ky
+
+
+def compare(
+    x_name: str,
+    y_name: str,
+    x: ScoresByTask,
+    y: ScoresByTask,
+    rule: Any,
+    reps: int = 2000,
+    seed: int = 0,
+) -> Comparison | None:
+    """P(x > y) with CI and ``rule(ci)``; ``None`` when no task has enough seeds of both."""
+    try:
+        point, ci, tasks, kx, ky = probability_of_improvement(x, y, reps, seed)
+    except ValueError:
+        return None
+    return Comparison(x_name, y_name, tasks, point, ci, rule(ci), kx, ky)
+
+
+@dataclass
+class ClaimResult:
+    """A claim checked: comparisons per task and across tasks, and the verdicts."""
+
+    number: int
+    title: str
+    verdict: str
+    per_task: dict[str, list[Comparison]] = field(default_factory=dict)
+    task_verdicts: dict[str, str] = field(default_factory=dict)
+    across: list[Comparison] = field(default_factory=list)
+    skipped: list[str] = field(default_factory=list)
+
+
+def _per_task_and_across(
+    pairs: Sequence[tuple[str, str]],
+    scores: Mapping[str, ScoresByTask],
+    rule: Any,
+    reps: int,
+    seed: int,
+) -> tuple[dict[str, list[Comparison]], list[Comparison], list[str]]:
+    per_task: dict[str, list[Comparison]] = {}
+    across: list[Comparison] = []
+    skipped: list[str] = []
+    for xn, yn in pairs:
+        x, y = scores.get(xn, {}), scores.get(yn, {})
+        tasks = [t for t in ordered_tasks(set(x) | set(y))]
+        for t in tasks:
+            c = compare(
+                xn, yn, {t: x[t]} if t in x else {}, {t: y[t]} if t in y else {}, rule, reps, seed
+            )
+            if c is None:
+                nx, ny = len(x.get(t, ())), len(y.get(t, ()))
+                skipped.append(f"P({xn} > {yn}) on {t}: seeds {xn} {nx}, {yn} {ny}")
+            else:
+                per_task.setdefault(t, []).append(c)
+        c = compare(xn, yn, x, y, rule, reps, seed)
+        if c is None:
+            if not tasks or not x or not y:
+                absent = " and ".join(n for n, d in ((xn, x), (yn, y)) if not d)
+                skipped.append(f"P({xn} > {yn}): no runs of {absent}")
+        else:
+            across.append(c)
+    return per_task, across, skipped
+
+
+def claim_alike(
+    beta_ad: ScoresByTask, beta_omt: ScoresByTask, reps: int = 2000, seed: int = 0
+) -> ClaimResult:
+    """Claim 1 (Beta-AD and Beta-OMT perform alike), by :data:`CLAIM_RULES`.
+
+    Inputs: per task, the final returns of the seeds of each variant.
+    """
+    scores = {"beta_ad": beta_ad, "beta_omt": beta_omt}
+    per_task, across, skipped = _per_task_and_across(
+        [("beta_ad", "beta_omt")], scores, verdict_alike, reps, seed
+    )
+    verdict = across[0].verdict if across else NOT_CHECKED
+    tv = {t: cs[0].verdict for t, cs in per_task.items()}
+    title = "SAC-Beta-AD and SAC-Beta-OMT perform alike"
+    return ClaimResult(1, title, verdict, per_task, tv, across, skipped)
+
+
+def claim_competitive(
+    beta_ad: ScoresByTask,
+    beta_omt: ScoresByTask,
+    tanh_normal: ScoresByTask,
+    reps: int = 2000,
+    seed: int = 0,
+) -> ClaimResult:
+    """Claim 2 (the Beta policies are competitive with TanhNormal), by :data:`CLAIM_RULES`."""
+    scores = {"beta_ad": beta_ad, "beta_omt": beta_omt, "tanh_normal": tanh_normal}
+    pairs = [("beta_ad", "tanh_normal"), ("beta_omt", "tanh_normal")]
+    per_task, across, skipped = _per_task_and_across(pairs, scores, verdict_competitive, reps, seed)
+    tv = {t: combine_verdicts(c.verdict for c in cs) for t, cs in per_task.items()}
+    verdict = combine_verdicts(c.verdict for c in across)
+    title = "The Beta policies are competitive with SAC-TanhNormal"
+    return ClaimResult(2, title, verdict, per_task, tv, across, skipped)
+
+
+def claim_normal_fails(
+    bounded: Mapping[str, ScoresByTask],
+    normal: ScoresByTask,
+    reps: int = 2000,
+    seed: int = 0,
+) -> ClaimResult:
+    """Claim 3 (SAC-Normal fails on every task), by :data:`CLAIM_RULES`.
+
+    ``bounded`` maps each bounded variant (``beta_ad``, ``beta_omt``, ``tanh_normal``)
+    to its per-task final returns.
+    """
+    scores = {**bounded, "normal": normal}
+    pairs = [(v, "normal") for v in BOUNDED_DISTS if v in bounded]
+    per_task, across, skipped = _per_task_and_across(pairs, scores, verdict_better, reps, seed)
+    tv = {t: combine_verdicts(c.verdict for c in cs) for t, cs in per_task.items()}
+    verdict = combine_verdicts(tv.values())
+    if not pairs:
+        skipped.append("no runs of a bounded variant (beta_ad, beta_omt, tanh_normal)")
+    elif not normal:
+        skipped = [f"no runs of normal (of {', '.join(v for v, _ in pairs)}: yes)"]
+    title = "SAC-Normal fails on every task"
+    return ClaimResult(3, title, verdict, per_task, tv, across, skipped)
+
+
+def seed_scores(table: dict[str, dict[str, Cell]], variant: str) -> dict[str, np.ndarray]:
+    """``{task: final returns of variant's seeds, in seed order}`` from a Table 2 table."""
+    out = {}
+    for task, row in table.items():
+        if variant in row:
+            c = row[variant]
+            out[task] = np.asarray(c.finals, dtype=float)[np.argsort(c.seeds)]
+    return out
+
+
+def check_claims(
+    table: dict[str, dict[str, Cell]], reps: int = 2000, seed: int = 0
+) -> list[ClaimResult]:
+    """The three claims on the final returns of ``table`` (see :data:`CLAIM_RULES`)."""
+    s = {v: seed_scores(table, v) for v in paper.DISTS}
+    return [
+        claim_alike(s["beta_ad"], s["beta_omt"], reps, seed),
+        claim_competitive(s["beta_ad"], s["beta_omt"], s["tanh_normal"], reps, seed),
+        claim_normal_fails({v: s[v] for v in BOUNDED_DISTS if s[v]}, s["normal"], reps, seed),
+    ]
+
+
+def _horizon_of(table: dict[str, dict[str, Cell]], variant: str, tasks: Iterable[str]) -> str:
+    """``5×10⁴`` or ``1.5×10⁴–5×10⁴``: the env steps of ``variant``'s final returns."""
+    steps = sorted(
+        {s for t in tasks if variant in table.get(t, {}) for s in table[t][variant].final_steps}
+    )
+    if not steps:
+        return "-"
+    if len(steps) == 1:
+        return fmt_horizon(steps[0])
+    return f"{fmt_horizon(steps[0])}–{fmt_horizon(steps[-1])}"
+
+
+def _runs_note(
+    table: dict[str, dict[str, Cell]], variant: str, tasks: Sequence[str], k: int
+) -> str:
+    """``beta_ad: 5 seeds/task @ 5×10⁴ (1 diverged)``: what a number uses of ``variant``."""
+    statuses = [s for t in tasks if variant in table.get(t, {}) for s in table[t][variant].statuses]
+    extra = [f"{statuses.count(s)} {s}" for s in ("diverged", "unfinished") if s in statuses]
+    per = "seeds" if len(tasks) == 1 else "seeds/task"
+    more = f"; {', '.join(extra)}" if extra else ""
+    return f"{variant} {k} {per} @ {_horizon_of(table, variant, tasks)}{more}"
+
+
+def _comparison_row(label: str, c: Comparison, table: dict[str, dict[str, Cell]]) -> str:
+    runs = "; ".join(
+        (_runs_note(table, c.x, c.tasks, c.n_x), _runs_note(table, c.y, c.tasks, c.n_y))
+    )
+    return (
+        f"| {label} | {c.key} | {c.point:.3f} [{c.ci[0]:.3f}, {c.ci[1]:.3f}] | {runs} "
+        f"| {c.verdict} |"
+    )
+
+
+def normal_table2_check(table: dict[str, dict[str, Cell]], task: str) -> str | None:
+    """Claim 3's check line: is SAC-Normal's mean final return inside the paper's cell?"""
+    cell = table.get(task, {}).get("normal")
+    p = paper.TABLE2.get(task, {}).get("normal")
+    if cell is None or p is None:
+        return None
+    lo, hi = p.mean - p.two_std, p.mean + p.two_std
+    inside = lo <= cell.mean <= hi
+    return (
+        f"{task}: SAC-Normal mean final return {cell.mean:.1f} "
+        f"({_runs_note(table, 'normal', [task], cell.n)}) is "
+        f"{'inside' if inside else 'outside'} the paper's Table 2 cell "
+        f"{p.mean:.0f} ± {p.two_std:.0f} = [{lo:.0f}, {hi:.0f}] "
+        f"(± = 2 std over 5 seeds, at {fmt_horizon(paper.TOTAL_STEPS)} steps)"
+    )
+
+
+def claims_markdown(
+    results: Sequence[ClaimResult],
+    table: dict[str, dict[str, Cell]],
+    reps: int,
+    seed: int,
+    root: str = "",
+) -> str:
+    """``claims.md``: the rules, then per claim the statistics per task and across tasks."""
+    statuses = [s for row in table.values() for c in row.values() for s in c.statuses]
+    n_div = statuses.count("diverged")
+    n_unf = statuses.count("unfinished")
+    lines = [
+        "# The paper's claims, checked" + (f" on `{root}`" if root else ""),
+        "",
+        f"Bootstrap: stratified, percentile, {reps} reps, seed {seed}. Runs in the table: "
+        f"{len(statuses)}, of which {n_div} diverged and {n_unf} unfinished (each counted "
+        "with its last evaluation). `@` gives the env step of the final returns used; "
+        f"the paper's numbers are at {fmt_horizon(paper.TOTAL_STEPS)} steps, and the verdicts "
+        "here are on the final returns as recorded, at the horizons given.",
+        "",
+        "## Rules",
+        "",
+        "```text",
+        CLAIM_RULES.rstrip("\n"),
+        "```",
+        "",
+    ]
+    for r in results:
+        lines += [f"## Claim {r.number}: {r.title}", "", f"**Verdict: {r.verdict}**", ""]
+        if r.per_task or r.across:
+            lines += [
+                "| Tasks | Statistic | Value [95% CI] | Final returns used | Verdict |",
+                "|---|---|:---:|---|:---:|",
+            ]
+            for t in ordered_tasks(r.per_task):
+                for c in r.per_task[t]:
+                    lines.append(_comparison_row(t, c, table))
+            for c in r.across:
+                label = "across " + ", ".join(c.tasks)
+                if r.number == 3:
+                    label += " (not used)"
+                lines.append(_comparison_row(label, c, table))
+            lines.append("")
+        if len(r.task_verdicts) and r.number != 1:
+            lines.append(
+                "Per task: " + "; ".join(f"{t} {v}" for t, v in r.task_verdicts.items()) + "."
+            )
+            lines.append("")
+        if r.skipped:
+            lines.append("Skipped (missing data): " + "; ".join(r.skipped) + ".")
+            lines.append("")
+        if r.number == 3:
+            checks = [normal_table2_check(table, t) for t in ordered_tasks(table)]
+            checks = [c for c in checks if c]
+            lines += ["Check against Table 2 (not part of the verdict):", ""]
+            lines += [f"- {c}" for c in checks] or ["- no SAC-Normal runs on a paper task"]
+            lines.append("")
+    return "\n".join(lines)
+
+
+def claims_json(results: Sequence[ClaimResult]) -> dict[str, Any]:
+    """Machine-readable form of the claims' verdicts and statistics."""
+
+    def comp(c: Comparison) -> dict[str, Any]:
+        return {
+            "statistic": c.key,
+            "tasks": list(c.tasks),
+            "point": c.point,
+            "ci": list(c.ci),
+            "verdict": c.verdict,
+            "seeds_per_task": [c.n_x, c.n_y],
+        }
+
+    return {
+        f"claim{r.number}": {
+            "title": r.title,
+            "verdict": r.verdict,
+            "task_verdicts": r.task_verdicts,
+            "per_task": {t: [comp(c) for c in cs] for t, cs in r.per_task.items()},
+            "across_tasks": [comp(c) for c in r.across],
+            "skipped": r.skipped,
+        }
+        for r in results
+    }
+
+
 # ------------------------------------------------------------------------ figures
 
 
@@ -773,13 +1268,23 @@ def _color(variant: str, index: int) -> str:
     return COLORS.get(variant, FALLBACK_COLORS[index % len(FALLBACK_COLORS)])
 
 
-def curve_label(variant: str, curve: Curve) -> str:
-    """Legend text: paper name, seed count, and where fewer seeds remain."""
+def curve_label(variant: str, curve: Curve, panel_end: int | None = None) -> str:
+    """Legend text: paper name, seed count, where fewer seeds remain, and the horizon.
+
+    The horizon (last env step of the curve, e.g. ``to 1.5×10⁴``) is given when the
+    curve ends before ``panel_end`` (the last env step of the longest curve of its
+    panel), so a variant run for fewer steps reads as such.
+    """
+    end = int(curve.steps[-1])
+    horizon = f"; to {fmt_horizon(end)}" if panel_end is not None and end < panel_end else ""
     drop = curve.drop_step()
     if drop is None:
-        return f"{paper.label(variant)} (n={curve.n_seeds})"
+        return f"{paper.label(variant)} (n={curve.n_seeds}{horizon})"
     low = int(curve.n[curve.steps >= drop].min())
-    return f"{paper.label(variant)} (n={curve.n_seeds}; fewer from {_fmt_steps(drop)}, min {low})"
+    return (
+        f"{paper.label(variant)} (n={curve.n_seeds}; fewer from {_fmt_steps(drop)}, "
+        f"min {low}{horizon})"
+    )
 
 
 def draw_panel(
@@ -796,16 +1301,27 @@ def draw_panel(
     with an ``x`` at their last step).
     """
     notes = []
+    curves = {v: aggregate_curve(by_variant[v], ddof) for v in variants if by_variant.get(v)}
+    panel_end = max((int(c.steps[-1]) for c in curves.values()), default=None)
     for i, v in enumerate(variants):
-        runs = by_variant.get(v)
-        if not runs:
+        if v not in curves:
             continue
-        c = aggregate_curve(runs, ddof)
+        c = curves[v]
         m = smooth(c.mean, radius)
         s = smooth(np.nan_to_num(c.std, nan=0.0), radius)
         color = _color(v, i)
-        ax.plot(c.steps, m, color=color, lw=1.3, label=curve_label(v, c))
+        ax.plot(c.steps, m, color=color, lw=1.3, label=curve_label(v, c, panel_end))
         ax.fill_between(c.steps, m - 2 * s, m + 2 * s, color=color, alpha=0.2, lw=0)
+        if c.steps.size == 1:  # one evaluation: no line to draw
+            ax.errorbar(c.steps, m, yerr=2 * s, fmt="o", color=color, ms=4, capsize=2)
+        if panel_end is not None and int(c.steps[-1]) < panel_end:
+            # a shorter horizon: a dot at the unsmoothed final mean (the Table 2 value; the
+            # smoothed curve of a short run is mostly the average of its few evaluations)
+            ax.plot([c.steps[-1]], [c.mean[-1]], "o", color=color, ms=4)
+            notes.append(
+                f"{task}/{v}: runs to env_step {int(c.steps[-1])} "
+                f"(the panel to {panel_end}): a shorter curve"
+            )
         if c.seed_ends:
             ends = np.array(sorted(set(c.seed_ends.values())))
             ax.plot(ends, np.interp(ends, c.steps, m), "x", color=color, ms=5)
@@ -1043,8 +1559,48 @@ def run(args: argparse.Namespace) -> list[Path]:
         (out / "aggregate.md").write_text(agg_md, encoding="utf-8")
         written += [out / "aggregate.json", out / "aggregate.md"]
         print(agg_md)
+    written += write_claims(table, out, args, agg_skipped=args.no_aggregate)
     (out / "notes.txt").write_text("".join(f"{n}\n" for n in notes), encoding="utf-8")
     return written
+
+
+def write_claims(
+    table: dict[str, dict[str, Cell]], out: Path, args: argparse.Namespace, agg_skipped: bool
+) -> list[Path]:
+    """Write ``claims.md`` and ``claims.json`` (the paper's three claims, :data:`CLAIM_RULES`).
+
+    With ``--no-aggregate`` (or without rliable) claims.md still gets written, with the
+    rules, the Table 2 check of SAC-Normal, and a note that the claims were not checked.
+    """
+    reps, seed = args.bootstrap_reps, args.bootstrap_seed
+    why = "--no-aggregate: the rliable statistics were skipped" if agg_skipped else None
+    results: list[ClaimResult] = []
+    if why is None:
+        try:
+            results = check_claims(table, reps, seed)
+        except ImportError as exc:
+            why = f"the claims need rliable ({exc})"
+        except Exception as exc:  # noqa: BLE001 - report, keep the other outputs
+            why = f"checking the claims failed ({type(exc).__name__}: {exc})"
+    if why is not None:
+        warn(f"claims: not checked ({why})")
+        results = [
+            ClaimResult(n, t, NOT_CHECKED, skipped=[why])
+            for n, t in (
+                (1, "SAC-Beta-AD and SAC-Beta-OMT perform alike"),
+                (2, "The Beta policies are competitive with SAC-TanhNormal"),
+                (3, "SAC-Normal fails on every task"),
+            )
+        ]
+    md = claims_markdown(results, table, reps, seed, str(args.root))
+    (out / "claims.md").write_text(md, encoding="utf-8")
+    (out / "claims.json").write_text(
+        json.dumps({"bootstrap": {"reps": reps, "seed": seed}, **claims_json(results)}, indent=2)
+        + "\n",
+        encoding="utf-8",
+    )
+    print(md)
+    return [out / "claims.md", out / "claims.json"]
 
 
 def _status_counts(statuses: Sequence[str]) -> str:

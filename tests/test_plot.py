@@ -481,3 +481,181 @@ def test_group_title_names_the_paper_ablation_or_other_variants() -> None:
     assert plot.group_title("Hopper-v4", "beta_omt", ["beta_omt", "beta_omt-bf16"]) == (
         "Variants of SAC-Beta-OMT on Hopper-v4"
     )
+
+
+# ------------------------------------------------------------ the paper's claims
+
+REPS = 200  # bootstrap reps in the claim tests (fast; the CLI default is 2000)
+#: interleaved, equally spread scores: P(X > Y) = 0.4875 for 40 seeds each, CI inside [0.25, 0.75]
+SAME_X = [float(2 * i) for i in range(40)]
+SAME_Y = [float(2 * i + 1) for i in range(40)]
+#: 3 seeds each with a huge spread and overlap: P(X > Y) = 6/9, CI reaches 0.5 and beyond
+WIDE_X = [0.0, 1000.0, 2000.0]
+WIDE_Y = [-500.0, 500.0, 1500.0]
+HIGH = [5000.0, 5100.0, 5200.0, 5300.0, 5400.0]
+LOW = [-10.0, -5.0, 0.0, 5.0, 10.0]
+
+
+def test_claim_rules_on_intervals() -> None:
+    S, C, U = plot.SUPPORTED, plot.CONTRADICTED, plot.UNDECIDED
+    assert [plot.verdict_alike(ci) for ci in [(0.3, 0.7), (0.25, 0.75), (0.5, 0.5)]] == [S] * 3
+    assert [plot.verdict_alike(ci) for ci in [(0.0, 0.49), (0.51, 1.0), (1.0, 1.0)]] == [C] * 3
+    assert [plot.verdict_alike(ci) for ci in [(0.2, 0.7), (0.3, 0.8), (0.0, 1.0)]] == [U] * 3
+    assert [plot.verdict_competitive(ci) for ci in [(0.25, 0.5), (0.6, 1.0)]] == [S] * 2
+    assert [plot.verdict_competitive(ci) for ci in [(0.0, 0.49), (0.3, 0.4)]] == [C] * 2
+    assert plot.verdict_competitive((0.1, 0.9)) == U
+    assert plot.verdict_better((0.51, 1.0)) == S and plot.verdict_better((0.5, 1.0)) == U
+    assert plot.verdict_better((0.0, 0.49)) == C and plot.verdict_better((0.2, 0.8)) == U
+    assert plot.combine_verdicts([S, S]) == S and plot.combine_verdicts([S, U]) == U
+    assert plot.combine_verdicts([S, C, U]) == C and plot.combine_verdicts([]) == plot.NOT_CHECKED
+    assert plot.combine_verdicts([S, plot.NOT_CHECKED]) == S
+
+
+def test_claim1_alike_supported_contradicted_undecided() -> None:
+    r = plot.claim_alike({"Hopper-v4": SAME_X}, {"Hopper-v4": SAME_Y}, REPS)
+    (c,) = r.across
+    assert c.point == pytest.approx(0.4875) and 0.25 <= c.ci[0] <= 0.5 <= c.ci[1] <= 0.75
+    assert r.verdict == plot.SUPPORTED and r.task_verdicts == {"Hopper-v4": plot.SUPPORTED}
+    r = plot.claim_alike(
+        {"Ant-v4": HIGH, "Hopper-v4": HIGH}, {"Ant-v4": LOW, "Hopper-v4": LOW}, REPS
+    )
+    assert r.across[0].point == 1.0 and r.across[0].ci == (1.0, 1.0)
+    assert r.across[0].tasks == ("Ant-v4", "Hopper-v4") and r.verdict == plot.CONTRADICTED
+    r = plot.claim_alike({"Hopper-v4": WIDE_X}, {"Hopper-v4": WIDE_Y}, REPS)
+    lo, hi = r.across[0].ci
+    assert r.across[0].point == pytest.approx(6 / 9) and lo <= 0.5 <= hi and hi > 0.75
+    assert r.verdict == plot.UNDECIDED
+    # a missing variant, or a single seed: not checked, and said so
+    r = plot.claim_alike({"Hopper-v4": HIGH}, {}, REPS)
+    assert r.verdict == plot.NOT_CHECKED and r.skipped
+    r = plot.claim_alike({"Hopper-v4": HIGH}, {"Hopper-v4": [1.0]}, REPS)
+    assert r.verdict == plot.NOT_CHECKED and "beta_omt 1" in r.skipped[0]
+
+
+def test_claim2_competitive_supported_contradicted_undecided() -> None:
+    t = "Walker2d-v4"
+    r = plot.claim_competitive({t: SAME_X}, {t: SAME_Y}, {t: SAME_Y}, REPS)
+    assert [c.verdict for c in r.across] == [plot.SUPPORTED] * 2 and r.verdict == plot.SUPPORTED
+    r = plot.claim_competitive({t: HIGH}, {t: HIGH}, {t: LOW}, REPS)  # Beta far better
+    assert r.verdict == plot.SUPPORTED
+    far_below = [x - 1000.0 for x in LOW]
+    r = plot.claim_competitive({t: far_below}, {t: SAME_X}, {t: SAME_Y}, REPS)  # AD clearly worse
+    assert [c.verdict for c in r.across] == [plot.CONTRADICTED, plot.SUPPORTED]
+    assert r.verdict == plot.CONTRADICTED
+    r = plot.claim_competitive({t: WIDE_Y}, {t: WIDE_Y}, {t: WIDE_X}, REPS)
+    lo, hi = r.across[0].ci
+    assert r.across[0].point == pytest.approx(3 / 9) and lo < 0.25 and hi >= 0.5
+    assert r.verdict == plot.UNDECIDED
+    r = plot.claim_competitive({t: SAME_X}, {}, {t: SAME_Y}, REPS)  # one Beta variant only
+    assert [c.key for c in r.across] == ["P(beta_ad > tanh_normal)"]
+    assert r.verdict == plot.SUPPORTED and any("beta_omt" in s for s in r.skipped)
+
+
+def test_claim3_normal_fails_supported_contradicted_undecided() -> None:
+    tasks = ("Ant-v4", "Hopper-v4")
+    high = {t: HIGH for t in tasks}
+    bounded = {v: high for v in plot.BOUNDED_DISTS}
+    r = plot.claim_normal_fails(bounded, {t: LOW for t in tasks}, REPS)
+    assert r.task_verdicts == {t: plot.SUPPORTED for t in tasks} and r.verdict == plot.SUPPORTED
+    assert sum(len(cs) for cs in r.per_task.values()) == 6 and len(r.across) == 3
+    # Normal clearly better than beta_omt on Hopper-v4: contradicted there, and overall
+    bounded2 = {**bounded, "beta_omt": {"Ant-v4": HIGH, "Hopper-v4": LOW}}
+    r = plot.claim_normal_fails(bounded2, {"Ant-v4": LOW, "Hopper-v4": HIGH}, REPS)
+    assert r.task_verdicts["Hopper-v4"] == plot.CONTRADICTED and r.verdict == plot.CONTRADICTED
+    # 3 seeds with a huge spread on Hopper-v4: undecided there, so undecided overall
+    bounded3 = {v: {"Ant-v4": HIGH, "Hopper-v4": WIDE_X} for v in plot.BOUNDED_DISTS}
+    r = plot.claim_normal_fails(bounded3, {"Ant-v4": LOW, "Hopper-v4": WIDE_Y}, REPS)
+    assert r.task_verdicts == {"Ant-v4": plot.SUPPORTED, "Hopper-v4": plot.UNDECIDED}
+    assert r.verdict == plot.UNDECIDED
+    assert plot.claim_normal_fails({}, {"Ant-v4": LOW}, REPS).verdict == plot.NOT_CHECKED
+
+
+def test_claim_poi_matches_aggregate_statistics(full_root: Path) -> None:
+    """The same rliable P, bootstrap and seed as aggregate.md (P is invariant to the
+    per-task normalisation of the aggregates)."""
+    table = plot.final_table(plot.group_runs(plot.discover_runs(full_root)), paper.DISTS)
+    agg = plot.aggregate_statistics(table, REPS, 3, variants=())["probability_of_improvement"]
+    sc = {v: plot.seed_scores(table, v) for v in ("beta_ad", "beta_omt", "tanh_normal")}
+    claim2 = plot.claim_competitive(sc["beta_ad"], sc["beta_omt"], sc["tanh_normal"], REPS, 3)
+    for c in claim2.across:
+        assert c.point == pytest.approx(agg[c.key]["point"])
+        assert list(c.ci) == pytest.approx(agg[c.key]["ci"])
+
+
+def test_horizon_format_and_short_curve_label(tmp_path: Path) -> None:
+    assert [plot.fmt_horizon(s) for s in (15_000, 100_000, 50_000, 10**6)] == [
+        "1.5×10⁴",
+        "10⁵",
+        "5×10⁴",
+        "10⁶",
+    ]
+    assert plot.fmt_horizon(15_000, latex=True) == r"$1.5\times10^{4}$"
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    root = tmp_path / "r"
+    for seed in range(3):
+        write_run(root, "Ant-v4", "beta_ad", seed, STEPS, curve_for(5000, seed))
+        write_run(root, "Ant-v4", "normal", seed, STEPS[:2], [-3000.0, -2998.0 + seed])
+    grouped = plot.group_runs(plot.discover_runs(root))
+    fig, ax = plt.subplots()
+    notes = plot.draw_panel(ax, "Ant-v4", grouped["Ant-v4"], paper.DISTS)
+    labels = ax.get_legend_handles_labels()[1]
+    plt.close(fig)
+    assert labels == ["SAC-Beta-AD (n=3)", "SAC-Normal (n=3; to 1.5×10⁴)"]
+    assert any("normal: runs to env_step 15000" in n for n in notes)
+    table = plot.final_table(grouped, paper.DISTS)
+    md = plot.table2_markdown(table)
+    assert "| SAC-Beta-AD (5×10⁴) | SAC-Beta-AD (paper, 10⁶) |" in md
+    assert "| SAC-Normal (1.5×10⁴) | SAC-Normal (paper, 10⁶) |" in md
+    assert r"ours ($1.5\times10^{4}$) & paper ($10^{6}$)" in plot.table2_latex(table)
+    assert plot.table2_json(table, 0)["horizons"] == {"beta_ad": 50_000, "normal": 15_000}
+
+
+def test_cli_writes_claims_md_with_rules_verdicts_and_horizons(tmp_path: Path) -> None:
+    root = tmp_path / "runs"
+    for task in ("Ant-v4", "Hopper-v4"):
+        for seed in range(5):
+            for dist, final in (("beta_ad", 3000), ("beta_omt", 3000), ("tanh_normal", 9000)):
+                write_run(root, task, dist, seed, STEPS, curve_for(final, seed))
+            # Normal: a shorter horizon, 1.5e4 steps; seed 4 diverged
+            status = "diverged" if seed == 4 else "finished"
+            write_run(root, task, "normal", seed, STEPS[:2], [1.0, 3.0 + seed], status)
+    out = tmp_path / "out"
+    cmd = [sys.executable, str(REPO / "plot.py"), "--root", str(root), "--out", str(out)]
+    cmd += ["--bootstrap-reps", "50", "--formats", "png"]
+    proc = subprocess.run(cmd, check=False, capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    md = (out / "claims.md").read_text()
+    assert plot.CLAIM_RULES.rstrip("\n") in md and "50 reps, seed 0" in md
+    sections = md.split("## Claim ")[1:]
+    verdicts = [s.split("**Verdict: ")[1].split("**")[0] for s in sections]
+    # AD == OMT with 5 seeds each: CI contains 0.5 but is wide; TanhNormal far better
+    assert verdicts == [plot.UNDECIDED, plot.CONTRADICTED, plot.SUPPORTED]
+    assert "normal 5 seeds @ 1.5×10⁴; 1 diverged" in md
+    assert "beta_ad 5 seeds/task @ 5×10⁴; normal 5 seeds/task @ 1.5×10⁴; 2 diverged" in md
+    assert "Runs in the table: 40, of which 2 diverged" in md
+    normal_runs = "(normal 5 seeds @ 1.5×10⁴; 1 diverged)"
+    assert f"Ant-v4: SAC-Normal mean final return 5.0 {normal_runs} is outside" in md
+    assert f"Hopper-v4: SAC-Normal mean final return 5.0 {normal_runs} is inside" in md
+    js = json.loads((out / "claims.json").read_text())
+    assert [js[f"claim{i}"]["verdict"] for i in (1, 2, 3)] == verdicts
+    assert "| SAC-Normal (1.5×10⁴) | SAC-Normal (paper, 10⁶) |" in (out / "table2.md").read_text()
+    assert "normal: runs to env_step 15000" in (out / "notes.txt").read_text()
+    assert (out / "fig1_mujoco.png").stat().st_size > 1000
+    # --no-aggregate: claims.md still written, with the rules, and says why nothing was checked
+    with pytest.warns(plot.PlotWarning) as rec:
+        argv = ["--root", str(root), "--out", str(tmp_path / "o2"), "--no-aggregate"]
+        plot.run(plot.build_parser().parse_args(argv + ["--formats", "png"]))
+    assert any("claims: not checked" in str(w.message) for w in rec)
+    md2 = (tmp_path / "o2" / "claims.md").read_text()
+    assert plot.CLAIM_RULES.rstrip("\n") in md2 and "--no-aggregate" in md2
+    assert md2.count("**Verdict: not checked**") == 3 and "is inside" in md2
+
+
+def test_docs_claims_quotes_the_rules() -> None:
+    doc = (REPO / "docs" / "claims.md").read_text(encoding="utf-8")
+    assert plot.CLAIM_RULES.rstrip("\n") in doc
+    assert "claims.md" in (REPO / "docs" / "sweep.md").read_text(encoding="utf-8")
