@@ -23,6 +23,10 @@ setup(
     packages=["distributions", "harness"],
     py_modules=["mujoco_sac", "evaluate", "plot", "sweep", "paper_results"],
     install_requires=requirements("requirements.txt"),
-    extras_require={"test": requirements("requirements-test.txt"), "ray": ["ray==2.60.0"]},
+    extras_require={
+        "test": requirements("requirements-test.txt"),
+        "ray": ["ray==2.60.0"],
+        "bench": ["stable-baselines3==2.9.2"],  # the peer of benchmarks/throughput.py
+    },
     entry_points={"console_scripts": ["mujoco-sac=mujoco_sac:main"]},
 )

@@ -10,6 +10,12 @@
 
 Variants (``--variants``):
 
+* ``sb3``: Stable-Baselines3's ``SAC`` (``pip install -e ".[bench]"``; skipped without it) on
+  a gymnasium env, with the same networks, batch, learning rates, tau, gamma, fixed alpha and
+  one gradient step per env step; timed over ``learn(--steps, reset_num_timesteps=False)``
+  after a ``learn`` of the warm-up and burn-in;
+* ``plain``: ``benchmarks/plain_sac.py``, a plain eager single-file SAC (EnvPool, a NumPy ring
+  buffer, ``torch.optim.Adam``), timed over its ``step()`` calls;
 * ``stock``: Tianshou's own SAC as it ships: ``SACPolicy`` with a tanh-Gaussian
   ``ContinuousActorProbabilistic`` (state-dependent sigma, as Tianshou's MuJoCo example),
   twin ``ContinuousCritic`` s, Adam, the paper's learning rates, tau, gamma and alpha,
@@ -52,6 +58,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import importlib.util
 import json
 import math
 import os
@@ -76,6 +83,8 @@ import harness  # noqa: E402,F401  (before Tianshou: keeps TensorFlow out of Ten
 from harness.config import Config, UsageError, validate  # noqa: E402
 
 GROUP = re.compile(r"group(\d+)((?:-(?:bf16|shared|fused))*)$")
+PEERS = ("sb3", "plain")
+"""The single-run peers a user would pick instead of the harness."""
 
 
 @dataclass(frozen=True)
@@ -83,7 +92,7 @@ class Variant:
     """One thing to measure (see the module docstring)."""
 
     label: str
-    kind: str  # "stock", "reference" or "engine"
+    kind: str  # "stock", "sb3", "plain", "reference" or "engine"
     base: str = ""  # DIST[@AD_BACKEND][+ABLATION...]: its K = 1 engine run is labelled so
     dist: str = ""
     ablation: tuple[str, ...] = ()
@@ -97,8 +106,8 @@ class Variant:
 def parse_variant(spec: str) -> Variant:
     """``stock``, ``BASE:reference``, ``BASE``, ``BASE:fused`` or
     ``BASE:groupK[-bf16][-shared][-fused]`` with ``BASE = DIST[@AD_BACKEND][+ABLATION...]``."""
-    if spec == "stock":
-        return Variant("stock", "stock")
+    if spec in PEERS or spec == "stock":
+        return Variant(spec, spec)
     base, _, mode = spec.partition(":")
     name, *ablation = base.split("+")
     dist, _, backend = name.partition("@")
@@ -326,10 +335,72 @@ def measure_engine(v: Variant, s: Settings, logdir: str) -> dict[str, Any]:
     return timing
 
 
+def measure_plain(s: Settings) -> dict[str, Any]:
+    """``benchmarks/plain_sac.py``: its warm-up and burn-in, then ``--steps`` timed steps."""
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    from plain_sac import Args, PlainSAC
+
+    args = Args(
+        task=s.task,
+        seed=s.seed,
+        buffer_size=s.buffer_size,
+        batch_size=s.batch_size,
+        hidden=_one_width(s),
+        threads=s.threads,
+    )
+    agent = PlainSAC(args)
+    agent.warmup(s.warmup)
+    for _ in range(s.burn_in):
+        agent.step()
+
+    def steps() -> None:
+        for _ in range(s.steps):
+            agent.step()
+
+    return timed(steps)
+
+
+def measure_sb3(s: Settings) -> dict[str, Any]:
+    """Stable-Baselines3's SAC on identical settings: ``learn`` of the warm-up (uniform
+    actions, ``learning_starts``) and the burn-in, then the timed ``learn`` of ``--steps``."""
+    import gymnasium as gym
+    from stable_baselines3 import SAC as SB3SAC
+
+    d = Config()
+    model = SB3SAC(
+        "MlpPolicy",
+        gym.make(s.task),
+        learning_rate=d.actor_lr,
+        buffer_size=s.buffer_size,
+        learning_starts=s.warmup,
+        batch_size=s.batch_size,
+        tau=d.tau,
+        gamma=d.gamma,
+        train_freq=1,
+        gradient_steps=1,
+        ent_coef=d.alpha,
+        policy_kwargs={"net_arch": list(s.hidden_sizes)},
+        seed=s.seed,
+        device=s.device,
+    )
+    model.learn(s.warmup + s.burn_in)
+    return timed(lambda: model.learn(s.steps, reset_num_timesteps=False))
+
+
+def _one_width(s: Settings) -> int:
+    if len(set(s.hidden_sizes)) != 1 or len(s.hidden_sizes) != 2:
+        raise SystemExit("throughput.py: plain takes two hidden layers of one width")
+    return s.hidden_sizes[0]
+
+
 def measure(v: Variant, s: Settings) -> dict[str, Any]:
     """One measurement of ``v`` in a fresh temporary log directory; its CSV row."""
     with tempfile.TemporaryDirectory(prefix="throughput-") as logdir:
-        if v.kind == "stock":
+        if v.kind == "plain":
+            timing = measure_plain(s)
+        elif v.kind == "sb3":
+            timing = measure_sb3(s)
+        elif v.kind == "stock":
             timing = measure_stock(s, logdir)
         elif v.kind == "reference":
             timing = measure_reference(v, s, logdir)
@@ -535,6 +606,20 @@ def paired(rows: list[dict[str, Any]], label: str, ref: str) -> float | None:
     return statistics.median(ratios) if ratios else None
 
 
+def paired_peer(rows: list[dict[str, Any]], label: str) -> float | None:
+    """Median over repetitions of total steps/s of ``label`` / the fastest single-run peer
+    (:data:`PEERS`) of the same repetition."""
+    by_rep: dict[int, dict[str, float]] = {}
+    for r in rows:
+        by_rep.setdefault(r["rep"], {})[r["variant"]] = r["total_steps_per_s"]
+    ratios = [
+        x[label] / max(x[p] for p in PEERS if p in x)
+        for x in by_rep.values()
+        if label in x and any(p in x for p in PEERS)
+    ]
+    return statistics.median(ratios) if ratios else None
+
+
 def _f(x: float | None, spec: str = ".2f") -> str:
     return "-" if x is None else format(x, spec)
 
@@ -551,8 +636,8 @@ def summarize(
     the skipped variants."""
     out = [
         "| variant | K | steps/s per run | steps/s in all | range in all | x stock "
-        "| x K=1 engine | fraction of bound | cpu share | load1 | n |",
-        "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
+        "| x fastest peer | x K=1 engine | fraction of bound | cpu share | load1 | n |",
+        "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
     ]
     labels = {r["variant"] for r in rows}
     for v in variants:
@@ -568,6 +653,7 @@ def summarize(
             f"| {statistics.median(r['steps_per_s'] for r in mine):.1f} "
             f"| {statistics.median(total):.1f} | {min(total):.1f}-{max(total):.1f} "
             f"| {_f(paired(rows, v.label, 'stock') if 'stock' in labels else None)} "
+            f"| {_f(paired_peer(rows, v.label))} "
             f"| {_f(paired(rows, v.label, engine1) if engine1 else None)} "
             f"| {_f(statistics.median(total) / bound if bound else None, '.3f')} "
             f"| {statistics.median(r['cpu_share'] for r in mine):.2f} "
@@ -580,8 +666,9 @@ def summarize(
             f"{p} {r / 1e9:.1f} G multiply-adds/s ({r / macs:.0f} run-steps/s)"
             for p, r in rates.items()
         )
-        + ". x stock and x K=1 engine: median over repetitions of the ratio of total steps/s "
-        "within a repetition.",
+        + ". x stock, x fastest peer (the faster of sb3 and plain in each repetition) and x "
+        "K=1 engine: median over repetitions of the ratio of total steps/s within a "
+        "repetition.",
     ]
     if shapes:
         best = rates["fp32"]
@@ -626,7 +713,7 @@ def build_parser() -> argparse.ArgumentParser:
     a(
         "--variants",
         nargs="+",
-        default=["stock", "beta_omt:reference", "beta_omt", "beta_omt:group5"],
+        default=["sb3", "plain", "stock", "beta_omt:reference", "beta_omt", "beta_omt:group5"],
     )
     a("--steps", type=int, default=d.steps, help="timed training steps per measurement")
     a("--warmup", type=int, default=d.warmup, help="uniform-random warm-up steps per run")
@@ -660,7 +747,10 @@ def check_variants(
 
     runnable, skipped, bf16_refusal = [], {}, None
     for v in variants:
-        if v.kind != "stock":
+        if v.kind == "sb3" and importlib.util.find_spec("stable_baselines3") is None:
+            skipped[v.label] = 'stable-baselines3 is not installed (pip install -e ".[bench]")'
+            continue
+        if v.kind in ("reference", "engine"):
             try:
                 validate(config_for(v, s, tempfile.gettempdir()), members=v.members)
             except UsageError as exc:

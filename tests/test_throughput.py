@@ -37,13 +37,19 @@ def _load(script: Path) -> Any:
 
 
 def test_quick_benchmark(tmp_path: Path) -> None:
-    """``--quick`` with stock, the reference path, the K=1 engine, a group and a bf16 group
-    (refused by a faked slow-bf16 probe): CSV, Markdown and JSON, each naming the machine."""
+    """``--quick`` with the plain single-file peer, stock, the reference path, the K=1 engine,
+    a group and a bf16 group (refused by a faked slow-bf16 probe): CSV, Markdown and JSON,
+    each naming the machine; the ratio to the fastest peer is the plain peer's here (SB3 is
+    an optional benchmark dependency: run when installed, else skipped with a line)."""
+    import importlib.util
+
+    has_sb3 = importlib.util.find_spec("stable_baselines3") is not None
     from harness.machine import describe_cpu, machine_facts
 
     prefix = tmp_path / "x"
-    variants = ["stock", "beta_omt:reference", "beta_omt", "beta_omt:group2"]
-    variants.append("beta_omt:group2-bf16")
+    variants = ["plain", "stock", "beta_omt:reference", "beta_omt", "beta_omt:group2"]
+    variants += ["sb3", "beta_omt:group2-bf16"]
+    ran = variants[:5] + (["sb3"] if has_sb3 else [])
     proc = subprocess.run(
         [sys.executable, str(SCRIPT), "--quick", "--variants", *variants, "--out", str(prefix)],
         cwd=ROOT,
@@ -57,7 +63,7 @@ def test_quick_benchmark(tmp_path: Path) -> None:
 
     with open(f"{prefix}.csv", newline="") as fh:
         rows = list(csv.DictReader(fh))
-    assert [r["variant"] for r in rows] == variants[:4]  # one repetition, in the given order
+    assert [r["variant"] for r in rows] == ran  # one repetition, in the given order
     for r in rows:
         assert float(r["steps_per_s"]) > 0 and r["cpu"] == cpu and r["torch"]
     group = next(r for r in rows if r["variant"] == "beta_omt:group2")
@@ -73,6 +79,14 @@ def test_quick_benchmark(tmp_path: Path) -> None:
     for label, k in [("stock", 1), ("beta_omt:reference", 1), ("beta_omt", 1)]:
         assert f"| {label} | {k} |" in md
     assert "| beta_omt:group2 | 2 |" in md and "fraction of bound" in md
+    peer = float(next(r for r in rows if r["variant"] == "plain")["total_steps_per_s"])
+    if has_sb3:
+        peer = max(peer, float(next(r for r in rows if r["variant"] == "sb3")["total_steps_per_s"]))
+    else:
+        assert "Skipped sb3: stable-baselines3 is not installed" in md
+    stock = float(next(r for r in rows if r["variant"] == "stock")["total_steps_per_s"])
+    stock_row = next(line for line in md.splitlines() if line.startswith("| stock | 1 |"))
+    assert stock_row.split("|")[7].strip() == f"{stock / peer:.2f}"  # x fastest peer
     assert "Skipped beta_omt:group2-bf16: --precision bf16" in md and "faked" in md
     assert "Load average" in md
     lines = proc.stdout.splitlines()  # the console summary starts with the machine too
