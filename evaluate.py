@@ -25,7 +25,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from harness.cli import OneLineParser
-from harness.exits import EXIT_INTERRUPTED, EXIT_OK, EXIT_USAGE
+from harness.exits import EXIT_INTERRUPTED, EXIT_OK, EXIT_USAGE, TianshouVersionError
 from harness.render import (
     gl_environ,
     pick_gl_backend,
@@ -325,7 +325,7 @@ def check_weights_config(saved: Any, cfg: Any, path: str) -> None:
 
 
 def scored_episodes(algo: Any, cfg: Any, seed: int, episodes: int) -> dict[str, Any]:
-    """The harness's evaluation: ``evaluation_collector(algo, envs.test)`` reset, then
+    """The harness's evaluation: ``evaluation_collector(algo.policy, envs.test)`` reset, then
     ``collect(n_episode=episodes)``, on freshly built, seeded test envs."""
     from harness.envs import make_envs
     from harness.policy import evaluation_collector
@@ -335,7 +335,7 @@ def scored_episodes(algo: Any, cfg: Any, seed: int, episodes: int) -> dict[str, 
     envs = make_envs(cfg.task, seed, min(episodes, 10), cfg.envpool)
     envs.train.close()
     try:
-        collector = evaluation_collector(algo, envs.test)
+        collector = evaluation_collector(algo.policy, envs.test)
         collector.reset(reset_stats=False)  # as Tianshou's trainer before each evaluation
         stats = collector.collect(n_episode=episodes)
     finally:
@@ -410,7 +410,7 @@ def rendered_episodes(algo: Any, task: str, seed: int, out: Outputs) -> Rendered
     try:
         venv.seed(seed + 1)  # as harness.envs seeds a gymnasium test env
         seed_everything(seed)
-        collector = evaluation_collector(algo, venv)
+        collector = evaluation_collector(algo.policy, venv)
         collector.reset(reset_stats=False)
         stats = collector.collect(n_episode=out.episodes)
         episodes = [states for states in env.episodes if len(states) > 1]
@@ -608,6 +608,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         return EXIT_USAGE
     except FloatingPointError as exc:  # NonFiniteParameterError: NaN/inf distribution params
         print(f"{PROG}: error: the weights give {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    except TianshouVersionError as exc:
+        print(f"{PROG}: error: {exc}", file=sys.stderr)
         return EXIT_USAGE
     except KeyboardInterrupt:
         print(f"{PROG}: interrupted", file=sys.stderr)

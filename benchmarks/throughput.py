@@ -35,7 +35,7 @@ uniform-random warm-up of ``--warmup`` env steps per run and the run's initial e
 steps. A training step is one env step of every run plus one gradient update of every run
 (batch ``--batch-size``, networks ``--hidden-sizes``, one torch thread by default). The
 engine is timed over ``Engine.step()`` calls. The reference run and stock are timed over one
-Tianshou ``execute_epoch`` of ``--steps`` env steps: the reference's ``epoch()`` (with
+Tianshou ``execute_epoch`` of ``--steps`` env steps: the reference's ``train_epoch()`` (with
 ``cfg.epoch_steps = --steps``) minus the seconds of its evaluation (``trainer.eval_time``);
 stock's trainer has no test collector. Evaluation is never counted. Every variant logs to
 TensorBoard as the CLI does (1000-step intervals); checkpoints are off.

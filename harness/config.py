@@ -68,7 +68,7 @@ class Config:
     fused_adam: bool = False
     keep_buffer: bool = False
     precision: str = "fp32"
-    group_noise: str = DEFAULT_NOISE
+    group_noise: Noise = DEFAULT_NOISE
 
     @property
     def variant(self) -> str:

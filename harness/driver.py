@@ -97,7 +97,7 @@ class Driver:
             index=index,
             cfg=cfg,
             files=RunFiles(cfg, tuple(self.seeds)),
-            log=RunLog(cfg.run_dir, cfg.seed, cfg.start_steps, label=group),
+            log=RunLog(cfg.run_dir, cfg.seed, cfg.start_steps, group=group),
             buffer=buffer,
             spaces=action_spaces(envs.train),
             placement=Placement.of(self.device, self.threads, envs),
@@ -138,6 +138,11 @@ class Driver:
         """Every run is restored and its log open: training goes on."""
 
     # -- the loop -------------------------------------------------------------------------
+    @staticmethod
+    def describe(cfg: Config, seeds: Sequence[int]) -> str:
+        """The command's runs, as its console lines name them."""
+        return f"runs of --seeds {list(seeds)}"
+
     def running(self) -> list[Run]:
         return [r for r in self.runs if r.running]
 
@@ -197,7 +202,7 @@ class Driver:
             run.state.best = {"score": reward, "reward": reward, "reward_std": std, "epoch": epoch}
             run.files.save_weights("policy_best.pt", self.policy_state(run))
 
-    def check_parameters(self, run: Run, named: Iterable[tuple[str, torch.Tensor]]) -> bool:
+    def check_weights(self, run: Run, named: Iterable[tuple[str, torch.Tensor]]) -> bool:
         """``--check-finite``: diverge ``run`` at its first non-finite parameter; whether all
         were finite."""
         if not self.cfg.check_finite:
@@ -213,16 +218,16 @@ class Driver:
         run.state.status = "finished"
         rows = run.log.progress.rows()
         step = self.counters().env_step
-        result = run.files.result(run.state, rows, step, self.wall(), run.placement)
+        result = run.files.write_result(run.state, rows, step, self.wall(), run.placement)
         run.log.finished(result)
 
-    def diverge(self, run: Run, reason: str, step: int | None = None) -> None:
-        """Stop ``run`` at env step ``step`` (default: now): ``result.json`` with status
-        diverged and the reason, one line on stderr; the last good checkpoint is kept."""
-        step = self.counters().env_step if step is None else step
+    def diverge(self, run: Run, reason: str) -> None:
+        """Stop ``run`` at the current env step: ``result.json`` with status diverged and the
+        reason, one line on stderr; the last good checkpoint is kept."""
+        step = self.counters().env_step
         run.state.status, run.state.reason, run.state.stop_step = "diverged", reason, step
         rows = run.log.progress.rows()
-        run.files.result(run.state, rows, step, self.wall(), run.placement)
+        run.files.write_result(run.state, rows, step, self.wall(), run.placement)
         run.log.diverged(reason, step, group=len(self.runs) > 1)
         self.stopped(run)
 
@@ -266,7 +271,7 @@ class Driver:
             self.refill(refill, n)
             for run in refill:
                 run.state.refill_steps += n
-        runlog.resumed(self.cfg.run_dir, counters)
+        runlog.resumed(self.runs[0].files.dir, counters)
 
 
 def run_checkpoint(run: Run, keep_buffer: bool) -> dict[str, Any]:
@@ -315,8 +320,7 @@ def launch(path: type[Driver], cfg: Config, seeds: Sequence[int]) -> int:
     seeds = list(seeds)
     state = runfiles.prepare(cfg, seeds, path.ENGINE)
     if state is False:
-        what = f"run {cfg.run_dir}" if len(seeds) == 1 else f"runs of --seeds {seeds}"
-        print(f"{what} already finished; nothing to resume", flush=True)
+        print(f"{path.describe(cfg, seeds)} already finished; nothing to resume", flush=True)
         return EXIT_OK
     resume_state = state if isinstance(state, dict) else None
     runfiles.reset_dirs(cfg, seeds, resume_state)

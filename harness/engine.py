@@ -247,7 +247,7 @@ class Engine(Driver):
             bar.close()
         self.epoch += 1
         for run in self.running():
-            self.check_parameters(run, self.group.member_state_dict(run.index).items())
+            self.check_weights(run, self.group.member_state_dict(run.index).items())
         for m in self.members:
             if m.run.running:
                 self._evaluate(m)

@@ -18,7 +18,7 @@ import torch
 from tianshou.algorithm import SAC
 from tianshou.algorithm.modelfree.sac import AutoAlpha, SACPolicy
 from tianshou.algorithm.optim import AdamOptimizerFactory
-from tianshou.data import Batch, Collector, VectorReplayBuffer
+from tianshou.data import Batch, Collector
 from tianshou.data.types import DistLogProbBatchProtocol, ObsBatchProtocol
 from tianshou.utils.net.common import Net
 from tianshou.utils.net.continuous import ContinuousCritic
@@ -27,6 +27,7 @@ from torch.distributions import Distribution, Independent
 
 from distributions.normal import TanhNormal
 from distributions.registry import DistOptions, Family, get_family
+from harness import tianshou_compat as compat
 from harness.config import Config
 from harness.envs import EnvBundle
 
@@ -52,7 +53,7 @@ class DistributionActor(nn.Module):
         return (self.head1(features), self.head2(features)), hidden
 
 
-class FamilySACPolicy(SACPolicy):
+class FamilySACPolicy(compat.LazyCompile, SACPolicy):
     """SAC policy whose action distribution is a registered :class:`Family`.
 
     log pi(a|s) is the family's log-density of the sample summed over action dimensions. For
@@ -86,11 +87,6 @@ class FamilySACPolicy(SACPolicy):
         self.options = options
         self.log_prob_jacobian = log_prob_jacobian
         self.check_finite = check_finite
-
-    @staticmethod
-    def _compile() -> None:
-        """Tianshou's ``Policy.__init__`` numba-compiles its return helpers eagerly (seconds per
-        process); numba compiles them on their first use instead (``--reference-update``)."""
 
     def distribution(self, raw1: torch.Tensor, raw2: torch.Tensor) -> Distribution:
         """Element-wise distribution of the family for raw head outputs (batch x action)."""
@@ -184,21 +180,13 @@ class NoGradCollector(Collector):
             return super().collect(*args, **kwargs)
 
 
-class _LazyVectorBuffer(VectorReplayBuffer):
-    """Tianshou's ``VectorReplayBuffer`` without the eager numba compilation of its index
-    helpers at construction (numba compiles them on first use)."""
-
-    def _compile(self) -> None:
-        return None
-
-
-def evaluation_collector(algo: Any, envs: Any) -> NoGradCollector:
+def evaluation_collector(policy: Any, envs: Any) -> NoGradCollector:
     """The collector of an evaluation over the vector env ``envs``: Tianshou's default (a
     vector buffer of one slot per env, ``DEFAULT_BUFFER_MAXSIZE`` each) without autograd."""
     from tianshou.data.collector import DEFAULT_BUFFER_MAXSIZE
 
     n = len(envs)
-    return NoGradCollector(algo, envs, _LazyVectorBuffer(DEFAULT_BUFFER_MAXSIZE * n, n))
+    return NoGradCollector(policy, envs, compat.LazyVectorBuffer(DEFAULT_BUFFER_MAXSIZE * n, n))
 
 
 def _critic(obs_dim: int, act_dim: int, hidden: list[int], device: torch.device) -> Any:

@@ -9,8 +9,8 @@ uniform-random warm-up steps, one update per env step, an evaluation with the di
 mean every ``epoch_steps`` env steps; ``env_step`` counts the warm-up.
 
 What is not Tianshou's: the trainer subclass (:class:`harness.tianshou_compat.CountedTrainer`)
-starts at given counters (the warm-up offset, a resume), times the evaluations and raises on a
-non-finite loss, and the optimisers get a
+starts at given counters (the warm-up offset, a resume) and times the evaluations; it calls
+:func:`check_losses`, which raises on a non-finite loss, and the optimisers get a
 pre-step hook that raises on a non-finite gradient (both only stop a run). Tianshou's trainer
 scans the whole replay buffer for NaN after every env step (``buffer.hasnull()``), so a long
 run slows down as its buffer fills: the path is meant for tests and short comparisons.
@@ -79,7 +79,9 @@ class ReferenceRun(Driver):
     ENGINE = "reference"
 
     def __init__(self, cfg: Config, seeds: Sequence[int] = ()) -> None:
-        super().__init__(cfg, seeds or [cfg.seed])
+        if list(seeds or [cfg.seed]) != [cfg.seed]:
+            raise ValueError("the reference path trains one run: seeds must be [cfg.seed]")
+        super().__init__(cfg, [cfg.seed])
         seed_everything(cfg.seed)
         self.envs = make_envs(cfg.task, cfg.seed, min(cfg.test_episodes, 10), cfg.envpool)
         self.algo = build_algorithm(cfg, self.envs, self.device)
@@ -93,7 +95,12 @@ class ReferenceRun(Driver):
         self.run = self.make_run(0, cfg, buffer, self.envs)
         self.runs.append(self.run)
         self.trainer: compat.CountedTrainer | None = None
-        self.saved = Counters()
+        self.pending_counters = Counters()
+        """Where the run stands before its trainer exists (a fresh start or a resume)."""
+
+    @staticmethod
+    def describe(cfg: Config, seeds: Sequence[int]) -> str:
+        return f"run {cfg.run_dir}"
 
     def _make_trainer(self, counters: Counters) -> compat.CountedTrainer:
         params = OffPolicyTrainerParams(
@@ -112,17 +119,16 @@ class ReferenceRun(Driver):
             show_progress=self.cfg.progress_bar,
             verbose=False,
         )
-        trainer = compat.CountedTrainer(self.algo, params)
-        trainer.check_losses = check_losses
+        trainer = compat.CountedTrainer(self.algo, params, check_losses)
         trainer.start(counters, self.run.state.best)
         return trainer
 
     # -- the path's part of the driver --------------------------------------------------
     def counters(self) -> Counters:
-        return self.saved if self.trainer is None else self.trainer.counters
+        return self.pending_counters if self.trainer is None else self.trainer.counters
 
     def set_counters(self, counters: Counters) -> None:
-        self.saved = counters
+        self.pending_counters = counters
 
     def policy_state(self, run: Run) -> dict[str, Any]:
         return self.algo.policy.state_dict()
@@ -131,7 +137,13 @@ class ReferenceRun(Driver):
         self.train_collector.reset(reset_buffer=False)
 
     def resumed(self) -> None:
-        self.trainer = self._make_trainer(self.saved)
+        self.trainer = self._make_trainer(self.pending_counters)
+
+    def save_checkpoint(self) -> None:
+        """The driver's checkpoint, unless the run diverged: Tianshou's update has then
+        applied the failing step, so the last good checkpoint stays."""
+        if self.run.running:
+            super().save_checkpoint()
 
     def start(self) -> None:
         """Warm-up, then the initial evaluation by Tianshou's trainer."""
@@ -159,7 +171,7 @@ class ReferenceRun(Driver):
             test_dt = trainer.eval_time - test_before
             state.train_time += time.time() - t - test_dt
             state.test_time += test_dt
-            if not self.check_parameters(self.run, self.algo.named_parameters()):
+            if not self.check_weights(self.run, self.algo.named_parameters()):
                 return
         except DIVERGENCE as exc:
             self.diverge(self.run, str(exc))

@@ -135,7 +135,7 @@ class RunFiles:
         state = {"policy": policy_state, "config": self.cfg.to_dict()}
         ckpt.torch_save_atomic(self.path(name), state)
 
-    def result(
+    def write_result(
         self,
         state: RunState,
         rows: Sequence[dict[str, str]],
@@ -243,6 +243,9 @@ def _recorded_group(run_dir: str) -> list[int] | None:
 def _load_matching(path: str, seeds: Sequence[int], cfg: Config, engine: str) -> dict[str, Any]:
     """The checkpoint at ``path``, refused unless it is of ``seeds``, ``cfg`` and ``engine``."""
     state = ckpt.load(path)
+    saved = dict(state["config"])
+    if "group_noise" not in saved and "noise" in state.get("model", {}):
+        saved["group_noise"] = state["model"]["noise"]  # a checkpoint kept it there once
     if state["seeds"] != list(seeds):
         raise UsageError(f"the checkpoint {path} is of --seeds {state['seeds']}, not {seeds}")
     if state["engine"] != engine:
@@ -250,7 +253,7 @@ def _load_matching(path: str, seeds: Sequence[int], cfg: Config, engine: str) ->
             f"checkpoint mismatch: {path} was written by the {state['engine']} path, not the "
             f"{engine} path (--reference-update)"
         )
-    check_matches(state["config"], cfg.to_dict())
+    check_matches(saved, cfg.to_dict())
     return state
 
 
@@ -296,5 +299,7 @@ def _remove_stale_outputs(run_dir: str) -> None:
         path = os.path.join(run_dir, name)
         if name == ckpt.BUFFER_DIR:
             shutil.rmtree(path)
-        elif name in (CHECKPOINT, "result.json") or name.startswith("events.out.tfevents"):
+        elif name in (CHECKPOINT, "result.json", "mujoco_log.txt"):
+            os.unlink(path)
+        elif name.startswith("events.out.tfevents"):
             os.unlink(path)

@@ -12,6 +12,7 @@ from __future__ import annotations
 import dataclasses
 import os
 import sys
+from collections.abc import Callable
 from typing import Any
 
 from harness.io import ProgressCSV
@@ -23,14 +24,14 @@ LOG_INTERVAL = 1000
 
 
 class RunLog:
-    """The log of run ``seed`` in ``run_dir`` (``label``: its seed is named in console lines
-    of a group)."""
+    """The log of run ``seed`` in ``run_dir`` (``group``: a member of a group of several, whose
+    console lines name their seed)."""
 
-    def __init__(self, run_dir: str, seed: int, start_steps: int, label: bool) -> None:
+    def __init__(self, run_dir: str, seed: int, start_steps: int, group: bool) -> None:
         self.dir = run_dir
         self.seed = seed
         self.start_steps = start_steps
-        self.prefix = f"seed {seed} " if label else ""
+        self.prefix = f"seed {seed} " if group else ""
         self.progress = ProgressCSV(os.path.join(run_dir, "progress.csv"))
         self.tensorboard: Any = None
 
@@ -51,7 +52,7 @@ class RunLog:
         if self.tensorboard is not None:
             self.tensorboard.finalize()
 
-    def training(self, stats: Any, env_step: int) -> None:
+    def training(self, stats: Callable[[], Any], env_step: int) -> None:
         """A collection's ``train/`` scalars: ``stats()`` (its ``CollectStats``) is built only
         when the logger's interval is due (it would drop them otherwise)."""
         logger = self.tensorboard

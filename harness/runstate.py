@@ -1,7 +1,8 @@
 """A run's state: counters, status, times, best and last evaluation, as plain dataclasses.
 
 :class:`RunState` is what a checkpoint keeps of one run besides its weights and buffer, and
-only the driver that trains the run (:mod:`harness.driver`) changes it. :class:`Counters` and
+only the driver that trains the run changes it (:class:`harness.driver.Driver` and its path,
+:mod:`harness.engine` or :mod:`harness.reference`). :class:`Counters` and
 :class:`Placement` are the named values that travel with it: where the run stands and where it
 runs.
 """

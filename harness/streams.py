@@ -17,7 +17,15 @@ import torch
 
 from harness.config import DEFAULT_NOISE, NOISE_MODES, Noise
 
-__all__ = ["DEFAULT_NOISE", "NOISE_MODES", "Noise", "check_noise", "drawing_from"]
+__all__ = [
+    "DEFAULT_NOISE",
+    "NOISE_MODES",
+    "Noise",
+    "check_noise",
+    "default_generator",
+    "drawing_from",
+    "stream_after_build",
+]
 
 
 def check_noise(noise: str, generators: Sequence[torch.Generator] | None, members: int) -> None:

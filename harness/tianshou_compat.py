@@ -19,7 +19,7 @@ import tianshou
 import torch
 from tianshou.algorithm import SAC
 from tianshou.algorithm.modelfree.sac import AutoAlpha
-from tianshou.data import Batch, ReplayBuffer
+from tianshou.data import Batch, ReplayBuffer, VectorReplayBuffer
 from tianshou.trainer import OffPolicyTrainer
 
 from harness.exits import TianshouVersionError
@@ -95,6 +95,27 @@ def next_observation(collector: Any) -> Any:
     return collector._pre_collect_obs_RO
 
 
+OPTIMIZERS_KEY = "_optimizers"
+"""The key of the optimisers' states in ``Algorithm.state_dict()``."""
+
+
+class LazyVectorBuffer(VectorReplayBuffer):
+    """Tianshou's ``VectorReplayBuffer`` without the eager numba compilation of its index
+    helpers at construction (numba compiles them on first use)."""
+
+    def _compile(self) -> None:
+        return None
+
+
+class LazyCompile:
+    """A mixin for a Tianshou ``Policy``: its ``__init__`` numba-compiles the return helpers
+    eagerly (seconds per process); numba compiles them on their first use instead."""
+
+    @staticmethod
+    def _compile() -> None:
+        return None
+
+
 # ----------------------------------------------------------------------------- optimisers, alpha
 
 
@@ -146,11 +167,20 @@ def load_alpha_optimizer_state(algo: SAC, state: dict[str, Any] | None) -> None:
 
 class CountedTrainer(OffPolicyTrainer):
     """Tianshou's off-policy trainer that starts at given :class:`Counters` and best, reports
-    them, times its evaluations and checks each update's losses with ``check_losses``
-    (raising stops the run); training, collection, testing and logging are Tianshou's."""
+    them, times its evaluations, checks each update's losses with ``check_losses(losses,
+    env_step)`` (raising stops the run) and logs the update statistics against the env step;
+    training, collection and testing are Tianshou's."""
 
     eval_time = 0.0
-    check_losses: Callable[[dict[str, Any], int], None] | None = None
+
+    def __init__(
+        self,
+        algorithm: Any,
+        params: Any,
+        check_losses: Callable[[dict[str, Any], int], None] | None = None,
+    ) -> None:
+        super().__init__(algorithm, params)
+        self.check_losses = check_losses
 
     def start(self, counters: Counters, best: dict[str, Any]) -> None:
         self._env_step, self._epoch = counters.env_step, counters.epoch

@@ -280,7 +280,9 @@ class GroupedSAC(nn.Module):
     ) -> None:
         super().__init__()
         if precision not in PRECISION_DTYPES:
-            raise ValueError(f"unknown precision {precision!r}; choose {list(PRECISION_DTYPES)}")
+            raise ValueError(
+                f"unknown precision {precision!r}; choose from {list(PRECISION_DTYPES)}"
+            )
         if not algos:
             raise ValueError("a group needs at least one member")
         self.k = len(algos)

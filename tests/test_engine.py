@@ -357,7 +357,7 @@ def test_one_member_diverges_alone(tmp_path: Path, pair: Config, how: str) -> No
         env = NanReward(victim.train_collector.env, after=450)
         victim.train_collector.env = env
     else:
-        original = group.check_parameters
+        original = group.check_weights
 
         def poison(run: Any, named: Any) -> bool:
             if run.index == 1:
@@ -366,7 +366,7 @@ def test_one_member_diverges_alone(tmp_path: Path, pair: Config, how: str) -> No
                 named = group.group.member_state_dict(1).items()
             return original(run, named)
 
-        group.check_parameters = poison  # type: ignore[method-assign]
+        group.check_weights = poison  # type: ignore[method-assign]
     assert group.train(None) == 3
     result = json.loads((run_dir(cfg, 1) / "result.json").read_text())
     assert result["status"] == "diverged"
@@ -483,8 +483,8 @@ def test_resume_keeps_a_diverged_member_stopped(tmp_path: Path, kill: str) -> No
         if kill == "after_checkpoint" and saves[0] == 5:  # 200, 400, 600, 800
             raise Killed
 
-    def diverge_then_die(run: Any, reason: str, step: int | None = None) -> None:
-        diverge(run, reason, step)
+    def diverge_then_die(run: Any, reason: str) -> None:
+        diverge(run, reason)
         if kill == "before_checkpoint":
             raise Killed
 

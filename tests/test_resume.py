@@ -10,6 +10,7 @@ import sys
 from pathlib import Path
 
 import pytest
+import torch
 
 from harness.checkpoint import FAULT_ENV
 from tests.helpers import ROOT, TINY, read_progress, run_cli, without_time
@@ -136,6 +137,23 @@ def test_divergence_stops_with_exit_3_and_keeps_checkpoint(tmp_path: Path) -> No
     assert result["status"] == "diverged" and result["last_step"] >= 200
     assert "non-finite" in result["reason"]
     assert (d / "checkpoint.pt").is_file()
+
+
+def test_reference_divergence_keeps_the_last_good_checkpoint(tmp_path: Path) -> None:
+    """On ``--reference-update`` Tianshou's update has applied the failing step when the
+    divergence is seen: the checkpoint stays the one of the last epoch boundary, finite."""
+    args = [*TINY, "--reference-update", "--logdir", str(tmp_path), "--ablation", "no_clip"]
+    proc = run_cli(*args, "--actor-lr", "1e30", "--critic-lr", "1e30")
+    assert proc.returncode == 3, proc.stderr[-3000:]
+    d = _dir(tmp_path, "beta_omt-no_clip")
+    result = json.loads((d / "result.json").read_text())
+    assert result["status"] == "diverged"
+    state = torch.load(d / "checkpoint.pt", weights_only=False)
+    assert state["members"][0]["status"] == "running"
+    assert state["counters"]["env_step"] <= result["last_step"]
+    assert state["counters"]["env_step"] % 200 == 0  # an epoch boundary of TINY
+    weights = state["model"]["algorithm"]
+    assert all(bool(torch.isfinite(v).all()) for v in weights.values() if torch.is_tensor(v))
 
 
 def test_unreadable_and_mismatched_checkpoints_exit_2(tmp_path: Path) -> None:

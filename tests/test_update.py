@@ -93,7 +93,9 @@ def losses(stats: Any) -> np.ndarray:
 
 def sac_state(algo: SAC) -> dict[str, Any]:
     """Parameters, targets, log alpha and every Adam state of a single run (alpha's too)."""
-    state = {k: v.detach().clone() for k, v in algo.state_dict().items() if k != "_optimizers"}
+    state = {
+        k: v.detach().clone() for k, v in algo.state_dict().items() if k != compat.OPTIMIZERS_KEY
+    }
     optims = compat.torch_optimizers(algo)
     for i, optim in enumerate(optims):
         for j, s in optim.state_dict()["state"].items():
