@@ -40,7 +40,7 @@ from harness.envs import action_spaces, mujoco_log_into
 from harness.exits import EXIT_DIVERGED, EXIT_OK
 from harness.runfiles import RunFiles
 from harness.runlog import RunLog
-from harness.runstate import Counters, Placement, RunState
+from harness.runstate import Counters, Placement, RunState, best_of, test_summary
 from harness.seeding import rng_state, set_rng_state
 
 
@@ -185,21 +185,14 @@ class Driver:
 
     def evaluated(self, run: Run, test: Any, alpha: float, tensorboard: bool) -> None:
         """Run ``run``'s evaluation ``test`` at the current counters: its row and line."""
-        run.state.last_test = {
-            "mean": float(test.returns_stat.mean),
-            "std": float(test.returns_stat.std),
-            "env_step": self.counters().env_step,
-        }
+        run.state.last_test = test_summary(test, self.counters().env_step)
         run.log.evaluation(self.counters(), self.wall(), test, run.state, alpha, tensorboard)
 
     def improve_best(self, run: Run, test: Any, force: bool) -> None:
         """Keep ``test`` as the best evaluation if its mean return is higher (Tianshou's
         rule: the initial evaluation always counts), with ``policy_best.pt``."""
-        reward = float(test.returns_stat.mean)
-        if force or reward > run.state.best["score"]:
-            std = float(test.returns_stat.std)
-            epoch = self.counters().epoch
-            run.state.best = {"score": reward, "reward": reward, "reward_std": std, "epoch": epoch}
+        if force or float(test.returns_stat.mean) > run.state.best["score"]:
+            run.state.best = best_of(test, self.counters().epoch)
             run.files.save_weights("policy_best.pt", self.policy_state(run))
 
     def check_weights(self, run: Run, named: Iterable[tuple[str, torch.Tensor]]) -> bool:

@@ -66,6 +66,19 @@ def fresh_best() -> dict[str, Any]:
     return {"score": 0.0, "reward": 0.0, "reward_std": 0.0, "epoch": 0}
 
 
+def test_summary(test: Any, env_step: int) -> dict[str, Any]:
+    """``RunState.last_test`` of an evaluation's ``CollectStats`` at ``env_step``."""
+    returns = test.returns_stat
+    return {"mean": float(returns.mean), "std": float(returns.std), "env_step": env_step}
+
+
+def best_of(test: Any, epoch: int) -> dict[str, Any]:
+    """``RunState.best`` of an evaluation at ``epoch`` (Tianshou's trainer's best)."""
+    reward = float(test.returns_stat.mean)
+    std = float(test.returns_stat.std)
+    return {"score": reward, "reward": reward, "reward_std": std, "epoch": epoch}
+
+
 @dataclass
 class RunState:
     """One run's bookkeeping (see the module docstring).

@@ -255,6 +255,12 @@ def _state_slices(
 # ------------------------------------------------------------------------------ the group
 
 
+def check_precision(precision: str) -> None:
+    """``ValueError`` unless ``precision`` is one of :data:`PRECISION_DTYPES`."""
+    if precision not in PRECISION_DTYPES:
+        raise ValueError(f"unknown precision {precision!r}; choose from {list(PRECISION_DTYPES)}")
+
+
 class GroupedSAC(nn.Module):
     """K SAC runs of one variant with stacked weights (see the module docstring).
 
@@ -279,10 +285,7 @@ class GroupedSAC(nn.Module):
         fused_adam: bool = False,
     ) -> None:
         super().__init__()
-        if precision not in PRECISION_DTYPES:
-            raise ValueError(
-                f"unknown precision {precision!r}; choose from {list(PRECISION_DTYPES)}"
-            )
+        check_precision(precision)
         if not algos:
             raise ValueError("a group needs at least one member")
         self.k = len(algos)
