@@ -7,9 +7,11 @@
 Builds the engine as ``mujoco_sac.py --seeds`` does (``--warmup`` uniform-random steps per
 member), gathers one mini-batch per member and profiles ``--updates`` updates on it after 20
 untimed ones (one torch thread). Prints, per K, the machine line and a Markdown table of the
-operators with the most self CPU time per update, and the share of the matrix products
-(``bmm``, ``baddbmm``, ``mm``, ``addmm``). The profiler adds its own cost per operator, so the
-shares matter more than the milliseconds; ``benchmarks/throughput.py`` gives the speed.
+operators with the most self CPU time per update, the share of the matrix products (``bmm``,
+``baddbmm``, ``mm``, ``addmm``), the time outside them, and the operators per update
+(``aten::`` operators called from Python or from autograd's backward, not those inside
+another). The profiler adds its own cost per operator, so the shares matter more than the
+milliseconds; ``benchmarks/throughput.py`` gives the speed.
 """
 
 from __future__ import annotations
@@ -19,6 +21,7 @@ import os
 import sys
 import tempfile
 from pathlib import Path
+from typing import Any
 
 ROOT = Path(__file__).resolve().parent.parent
 if str(ROOT) not in sys.path:
@@ -30,6 +33,15 @@ import torch  # noqa: E402
 import harness  # noqa: E402,F401
 
 PRODUCTS = ("aten::bmm", "aten::baddbmm", "aten::mm", "aten::addmm")
+
+
+def top_level_ops(events: Any) -> int:
+    """Operators called from Python or autograd: ``aten::`` events not inside another."""
+    return sum(
+        e.name.startswith("aten::")
+        and not (e.cpu_parent is not None and e.cpu_parent.name.startswith("aten::"))
+        for e in events
+    )
 
 
 def profile_table(k: int, dist: str, updates: int, warmup: int, rows: int) -> str:
@@ -57,8 +69,9 @@ def profile_table(k: int, dist: str, updates: int, warmup: int, rows: int) -> st
     total = sum(e.self_cpu_time_total for e in events) / updates / 1e3
     products = sum(e.self_cpu_time_total for e in events if e.key in PRODUCTS) / updates / 1e3
     out = [
-        f"K = {k}, {dist}: {total:.2f} ms self CPU per update under the profiler, of which "
-        f"matrix products {products:.2f} ms ({products / total:.0%})",
+        f"K = {k}, {dist}: {top_level_ops(prof.events()) / updates:.0f} operators per update; "
+        f"{total:.2f} ms self CPU per update under the profiler, of which matrix products "
+        f"{products:.2f} ms ({products / total:.0%}) and {total - products:.2f} ms outside them",
         "",
         "| operator | ms per update | share | calls per update |",
         "| --- | ---: | ---: | ---: |",

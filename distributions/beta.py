@@ -240,9 +240,15 @@ class BetaAD(Beta):
     def rsample(self, sample_shape: torch.Size | tuple[int, ...] = torch.Size()) -> torch.Tensor:
         """Draw ``sample_shape + batch_shape`` samples with AD implicit gradients, clamped."""
         shape = self._extended_shape(torch.Size(sample_shape))
+        return self.rsample_with(_sampler_for(self.backend), shape)
+
+    def rsample_with(self, sampler: Any, shape: torch.Size) -> torch.Tensor:
+        """:meth:`rsample` of ``shape`` (``sample_shape + batch_shape``) with another sampler
+        of this backend's contract: ``sampler(a, b, need_grad) -> (z, dz_da, dz_db)`` on the
+        expanded concentrations (e.g. one that draws member k of a group from its own stream,
+        :func:`distributions.streams.rsample_streams`)."""
         a = self.concentration1.expand(shape)
         b = self.concentration0.expand(shape)
-        sampler = _sampler_for(self.backend)
         if not torch.is_grad_enabled():  # e.g. the target and env-step samples: no derivatives
             z, _, _ = sampler(a.detach(), b.detach(), False)
             return clamp_sample(z)

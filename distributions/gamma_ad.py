@@ -46,8 +46,10 @@ dz/dg2 = -z (1 - z) / g2, and g1 depending on a only, g2 on b only:
     dz/da = z (1 - z) d log g1/da,      dz/db = -z (1 - z) d log g2/db.
 
 Gamma draws use ``torch._standard_gamma`` (torch's global generator: ``torch.manual_seed``
-makes them reproducible). For concentrations < 1 the draw is Gamma(a + 1) U^(1/a), formed in log
-space as in TFP's CPU sampler, so tiny draws keep a finite log and gradient.
+makes them reproducible; or an explicit ``generator``, which draws what the global generator
+would draw in that generator's state). For concentrations < 1 the draw is
+Gamma(a + 1) U^(1/a), formed in log space as in TFP's CPU sampler, so tiny draws keep a finite
+log and gradient.
 """
 
 from __future__ import annotations
@@ -408,17 +410,17 @@ def gamma_grad_alpha(alpha: torch.Tensor, x: torch.Tensor, impl: str = "auto") -
     return torch.where(x64 > 0, x64 * d, torch.zeros_like(d)).to(alpha.dtype)
 
 
-def sample_log_gamma(alpha: torch.Tensor) -> torch.Tensor:
-    """log g, g ~ Gamma(alpha, 1), in float64, from torch's global generator.
+def sample_log_gamma(alpha: torch.Tensor, generator: torch.Generator | None = None) -> torch.Tensor:
+    """log g, g ~ Gamma(alpha, 1), in float64, from ``generator`` (default: torch's global one).
 
     For alpha < 1: log Gamma(alpha + 1) + log(U) / alpha (log space, as TFP's CPU sampler).
     """
     a = alpha.detach().to(torch.float64)
     small = a < 1.0
     if not bool(small.any()):
-        return torch._standard_gamma(a).log()
-    boosted = torch._standard_gamma(torch.where(small, a + 1.0, a)).log()
-    u = torch.rand_like(a)
+        return torch._standard_gamma(a, generator=generator).log()
+    boosted = torch._standard_gamma(torch.where(small, a + 1.0, a), generator=generator).log()
+    u = _uniform_like(a, generator)
     return boosted + torch.where(small, torch.log1p(-u) / a, torch.zeros_like(a))
 
 
@@ -431,8 +433,18 @@ def _invalid(conc: np.ndarray) -> Exception:
     )
 
 
+def _uniform_like(x: torch.Tensor, generator: torch.Generator | None) -> torch.Tensor:
+    """U(0, 1) of ``x``'s shape, dtype and device: ``torch.rand_like(x)``'s draw, from
+    ``generator`` (default: torch's global one)."""
+    return torch.rand(x.shape, dtype=x.dtype, device=x.device, generator=generator)
+
+
 def _beta_draw(
-    a: torch.Tensor, b: torch.Tensor, need_grad: bool, impl: str
+    a: torch.Tensor,
+    b: torch.Tensor,
+    need_grad: bool,
+    impl: str,
+    generator: torch.Generator | None = None,
 ) -> tuple[torch.Tensor, ...]:
     """Flat float64 (z, dz/da, dz/db, log g1, log g2); derivatives ``None`` unless needed."""
     ab = torch.stack((a.detach().reshape(-1), b.detach().reshape(-1))).to(torch.float64)
@@ -445,13 +457,15 @@ def _beta_draw(
             raise _invalid(conc)
         small = conc < 1.0
         boost = bool(small.any())
-        g = torch._standard_gamma(torch.from_numpy(np.where(small, conc + 1.0, conc)))
-        u = torch.rand_like(ab) if boost else torch.empty(0, dtype=torch.float64)
+        g = torch._standard_gamma(
+            torch.from_numpy(np.where(small, conc + 1.0, conc)), generator=generator
+        )
+        u = _uniform_like(ab, generator) if boost else torch.empty(0, dtype=torch.float64)
         out = np.empty((5, conc.shape[0] // 2))
         _numba_kernels()["beta"](conc, g.numpy(), u.numpy(), need_grad, out)
         z, da, db, lg1, lg2 = torch.from_numpy(out)
         return (z, da, db, lg1, lg2) if need_grad else (z, None, None, lg1, lg2)
-    log_g = sample_log_gamma(ab)
+    log_g = sample_log_gamma(ab, generator)
     lg1, lg2 = log_g.reshape(2, -1)
     z = torch.sigmoid(lg1 - lg2)
     if not need_grad:
@@ -462,7 +476,11 @@ def _beta_draw(
 
 
 def sample_beta_with_grads(
-    a: torch.Tensor, b: torch.Tensor, need_grad: bool, impl: str = "auto"
+    a: torch.Tensor,
+    b: torch.Tensor,
+    need_grad: bool,
+    impl: str = "auto",
+    generator: torch.Generator | None = None,
 ) -> tuple[torch.Tensor, torch.Tensor | None, torch.Tensor | None]:
     """Sample z ~ Beta(a, b); return z and, if ``need_grad``, dz/da and dz/db.
 
@@ -473,11 +491,14 @@ def sample_beta_with_grads(
     :param b: concentration0, same shape as ``a``.
     :param need_grad: whether to compute the implicit gradients (Figurnov et al. 2018).
     :param impl: see :func:`log_gamma_grad_alpha`.
+    :param generator: the generator of ``a``'s device to draw from (default: torch's global
+        one); the draws are those of the global generator in ``generator``'s state, which
+        ends where the global one would.
     :returns: tensors with the shape, dtype and device of ``a``; finite for every positive
         finite float32 concentration (2e-9 .. 3.4e38 and subnormals, ``tests/test_gamma_ad.py``).
     :raises InvalidConcentrationError: (numba kernel) a concentration is 0, negative, inf or NaN.
     """
-    z, da, db, _, _ = _beta_draw(a, b, need_grad, impl)
+    z, da, db, _, _ = _beta_draw(a, b, need_grad, impl, generator)
     out = tuple(None if t is None else t.reshape(a.shape).to(a.dtype) for t in (z, da, db))
     return out  # type: ignore[return-value]
 

@@ -61,7 +61,10 @@ class TanhNormal(Distribution):
         return new
 
     def rsample(self, sample_shape: torch.Size | tuple[int, ...] = torch.Size()) -> torch.Tensor:
-        x = self.base.rsample(sample_shape)
+        return self.squash(self.base.rsample(sample_shape))
+
+    def squash(self, x: torch.Tensor) -> torch.Tensor:
+        """y = tanh(x) of a sample ``x`` of :attr:`base`, remembered for :meth:`log_prob`."""
         y = torch.tanh(x)
         self._cache = (y, x)
         return y

@@ -32,6 +32,12 @@ Randomness is stateless: each call draws a fresh int32 seed pair from torch's gl
 generator, so ``torch.manual_seed`` alone makes the TF samples reproducible. The sample-only
 and sample-with-gradient graphs give the same z for the same seed.
 
+Groups of runs. :func:`sample_beta_members` samples K members (leading axis) in *one* session
+run, member k with its own seed pair (:func:`member_seeds` draws them from per-member
+generators): a graph with the per-member graph built K times side by side
+(:meth:`_SessionBridge.member_callers`), whose member k is checked on first use to give
+exactly what a separate call with member k's seed gives.
+
 Gamma runtime (TF 2.18 / TFP 0.25). TFP's ``random_gamma`` has two exact samplers: its
 default, pure-TF batched Marsaglia-Tsang rejection sampler (runtime id 1; used on GPU/TPU/XLA)
 and TF's C++ ``stateless_gamma`` kernel (id 2), which Grappler's implementation selector swaps
@@ -50,6 +56,7 @@ from __future__ import annotations
 
 import os
 import warnings
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
@@ -154,6 +161,8 @@ class _SessionBridge:
       :func:`_inlined_beta_graph`, provided that on the first use it reproduced TFP's own graph
       (:func:`_tfp_beta_graph`) bit for bit on two seeds; otherwise, and beyond
       :data:`MAX_STATIC_SIZES` sizes, TFP's own graph (with a dynamic size) is used.
+    * Groups: K members of ``n`` draws get one graph per (K, n) with that graph built K times
+      (:meth:`member_callers`), checked on first use against K runs of the member's graph.
     * Grappler's implementation selector is off, as for the eager paths (module docstring).
     """
 
@@ -174,14 +183,29 @@ class _SessionBridge:
         config.experimental.executor_type = "SINGLE_THREADED_EXECUTOR"
         self.session = tf.compat.v1.Session(graph=self.graph, config=config)
         self._callers: dict[int | None, tuple[Any, Any]] = {}
+        self._members: dict[tuple[int, int | None], tuple[Any, Any]] = {}
         self.inlined = self._inlined_matches_tfp()
 
-    def _build(self, n: int | None, builder: Any) -> tuple[Any, Any]:
+    def _build(self, n: int | None, builder: Any, members: int | None = None) -> tuple[Any, Any]:
+        """Callers of ``builder``'s graph for ``n`` draws (``None``: any).
+
+        ``members``: the graph of ``builder`` built once per member on slices of stacked feeds
+        ``ab [members, 2, n]``, ``seeds [members, 2]``, its outputs stacked to ``z [members, n]``
+        and ``[z; da; db]`` ``[3, members, n]``: one run for all members.
+        """
         tf = self._tf
-        with self.graph.as_default(), tf.name_scope(f"beta_{builder.__name__}_{n or 'any'}"):
-            ab = tf.compat.v1.placeholder(tf.float32, [2, n], name="ab")
-            seed = tf.compat.v1.placeholder(tf.int32, [2], name="seed")
-            z, stacked = builder(tf, ab, seed)
+        scope = f"beta_{builder.__name__}_{n or 'any'}" + (f"_x{members}" if members else "")
+        with self.graph.as_default(), tf.name_scope(scope):
+            if members is None:
+                ab = tf.compat.v1.placeholder(tf.float32, [2, n], name="ab")
+                seed = tf.compat.v1.placeholder(tf.int32, [2], name="seed")
+                z, stacked = builder(tf, ab, seed)
+            else:
+                ab = tf.compat.v1.placeholder(tf.float32, [members, 2, n], name="ab")
+                seed = tf.compat.v1.placeholder(tf.int32, [members, 2], name="seeds")
+                outs = [builder(tf, ab[i], seed[i]) for i in range(members)]
+                z = tf.stack([out[0] for out in outs])
+                stacked = tf.stack([out[1] for out in outs], axis=1)
         make = self.session.make_callable
         return make(z, [ab, seed]), make(stacked, [ab, seed])
 
@@ -218,6 +242,63 @@ class _SessionBridge:
             return self._callers[None]
         self._callers[n] = self._build(n, _inlined_beta_graph)
         return self._callers[n]
+
+    def member_callers(self, members: int, n: int) -> tuple[Any, Any]:
+        """``(sample, sample_and_grads)`` for K = ``members`` members of ``n`` draws each:
+        ``(ab [K, 2, n], seeds [K, 2]) -> z [K, n] | [z; da; db] [3, K, n]``.
+
+        One run of a members' graph, built from the graph :meth:`callers` uses for ``n``
+        (flattened with a static size, or TFP's own with a dynamic one). On its first use it
+        must give, for every member, exactly what that graph gives with the member's seed (two
+        draws of random concentrations and seeds); where it does not (with a warning), and
+        beyond :data:`MAX_STATIC_SIZES` members' graphs, one run of :meth:`callers` per member.
+        """
+        single = self.callers(n)
+        static = n in self._callers
+        key = (members, n if static else None)
+        if key in self._members:
+            return self._members[key]
+        if len(self._members) >= self.max_static_sizes:
+            return _run_per_member(single)
+        builder = _inlined_beta_graph if static else _tfp_beta_graph
+        built = self._build(key[1], builder, members)
+        if not self._members_match(built, single, members, n):
+            warnings.warn(
+                f"TFP bridge: the graph of {members} members x {n} draws does not reproduce "
+                "the members' separate calls; sampling them one call each (slower).",
+                stacklevel=2,
+            )
+            built = _run_per_member(single)
+        self._members[key] = built
+        return built
+
+    @staticmethod
+    def _members_match(
+        built: tuple[Any, Any], single: tuple[Any, Any], members: int, n: int
+    ) -> bool:
+        """Whether every member of ``built`` equals ``single`` with that member's seed."""
+        rng = np.random.default_rng(members * 1_000_003 + n)
+        for _ in range(2):
+            conc = (1 + np.exp(rng.uniform(-20, 2, (members, 2, n)))).astype(np.float32)
+            seeds = rng.integers(0, 2**31 - 1, (members, 2)).astype(np.int32)
+            for mine, theirs in zip(built, _run_per_member(single), strict=True):
+                if not np.array_equal(mine(conc, seeds), theirs(conc, seeds)):
+                    return False
+        return True
+
+
+def _run_per_member(single: tuple[Any, Any]) -> tuple[Any, Any]:
+    """Members' callers (see :meth:`_SessionBridge.member_callers`) that make one run of the
+    single-member callers ``single`` per member and stack the outputs."""
+    sample, sample_and_grads = single
+
+    def sample_members(ab: np.ndarray, seeds: np.ndarray) -> np.ndarray:
+        return np.stack([sample(x, s) for x, s in zip(ab, seeds, strict=True)])
+
+    def sample_and_grads_members(ab: np.ndarray, seeds: np.ndarray) -> np.ndarray:
+        return np.stack([sample_and_grads(x, s) for x, s in zip(ab, seeds, strict=True)], 1)
+
+    return sample_members, sample_and_grads_members
 
 
 def _compiled() -> dict[str, Any]:
@@ -261,15 +342,49 @@ def _compiled() -> dict[str, Any]:
     return _STATE["fns"]
 
 
-def draw_seed() -> np.ndarray:
-    """Draw a stateless TF seed pair from torch's global generator (reproducible per run)."""
-    return torch.randint(0, 2**31 - 1, (2,), dtype=torch.int64).numpy().astype(np.int32)
+def draw_seed(generator: torch.Generator | None = None) -> np.ndarray:
+    """Draw a stateless TF seed pair from torch's global CPU generator (reproducible per run),
+    or from the CPU ``generator``: the draw the global one would make in its state."""
+    seed = torch.randint(0, 2**31 - 1, (2,), dtype=torch.int64, generator=generator)
+    return seed.numpy().astype(np.int32)
+
+
+def member_seeds(generators: Sequence[torch.Generator]) -> np.ndarray:
+    """``[K, 2]`` int32 seed pairs, member k's drawn as :func:`draw_seed` draws it while
+    ``generators[k]``'s state is swapped into the global generator of its device.
+
+    For a CPU generator that is ``draw_seed(generators[k])`` (the same draw and the same
+    advance of ``generators[k]``). :func:`draw_seed` always draws from the *CPU* global
+    generator, so a swapped-in generator of another device (CUDA) is not drawn from: those
+    members' seeds come from torch's global CPU generator, in member order, as they would.
+    """
+    return np.stack([draw_seed(g if g.device.type == "cpu" else None) for g in generators])
 
 
 def _stacked(a: torch.Tensor, b: torch.Tensor) -> np.ndarray:
     """``[2, n]`` float32 CPU array of the flattened concentrations."""
     ab = torch.stack((a.detach().reshape(-1), b.detach().reshape(-1)))
     return ab.to("cpu", torch.float32).numpy()
+
+
+def _check_concentrations(ab: np.ndarray) -> None:
+    """:class:`InvalidConcentrationError` unless every concentration of ``ab`` ``[2, n]`` or,
+    for members, ``[K, 2, n]`` is finite and at least float32's smallest normal number; the
+    message names the first offending one (and its member)."""
+    if ab.min() >= FLOAT32_TINY and ab.max() < np.inf:  # NaN fails both
+        return
+    if ab.ndim == 2:
+        where = first_invalid_concentration(ab, FLOAT32_TINY)
+    else:
+        valid = ((ab >= FLOAT32_TINY) & (ab < np.inf)).reshape(ab.shape[0], -1).all(1)
+        k = int(np.flatnonzero(~valid)[0])
+        where = f"{first_invalid_concentration(ab[k], FLOAT32_TINY)} of member {k}"
+    raise InvalidConcentrationError(
+        f"TFP's gamma sampler cannot draw Beta-AD samples at {where}: it never returns for an "
+        f"inf or NaN concentration and gives NaN for one below {FLOAT32_TINY:.3g} (float32's "
+        "smallest normal number); unclipped heads (--ablation no_clip) overflow exp(x) to "
+        "inf, and with non_concave underflow it to 0"
+    )
 
 
 def sample_beta_with_grads(
@@ -290,19 +405,44 @@ def sample_beta_with_grads(
         seed = draw_seed()
     shape, device = a.shape, a.device
     ab = _stacked(a, b)
-    if not (ab.min() >= FLOAT32_TINY and ab.max() < np.inf):  # NaN fails both
-        raise InvalidConcentrationError(
-            "TFP's gamma sampler cannot draw Beta-AD samples at "
-            f"{first_invalid_concentration(ab, FLOAT32_TINY)}: it never returns for an inf or "
-            f"NaN concentration and gives NaN for one below {FLOAT32_TINY:.3g} (float32's "
-            "smallest normal number); unclipped heads (--ablation no_clip) overflow exp(x) to "
-            "inf, and with non_concave underflow it to 0"
-        )
+    _check_concentrations(ab)
     sample, sample_and_grads = fns["bridge"].callers(ab.shape[1])
     if not need_grad:
         z = sample(ab, np.asarray(seed, np.int32))
         return torch.from_numpy(z).reshape(shape).to(device, a.dtype), None, None
     out = sample_and_grads(ab, np.asarray(seed, np.int32))
+    z, da, db = torch.from_numpy(out).to(device, a.dtype).unbind(0)
+    return z.reshape(shape), da.reshape(shape), db.reshape(shape)
+
+
+def sample_beta_members(
+    a: torch.Tensor, b: torch.Tensor, need_grad: bool, seeds: np.ndarray
+) -> tuple[torch.Tensor, torch.Tensor | None, torch.Tensor | None]:
+    """:func:`sample_beta_with_grads` of K members (the leading axis) in one session run.
+
+    Member k's z, dz/da, dz/db are exactly those of
+    ``sample_beta_with_grads(a[k], b[k], need_grad, seed=seeds[k])`` (checked by the bridge
+    on the first use of each (K, size); where it fails, it makes those K runs instead).
+
+    :param a: concentration1, shape ``[K, ...]`` (float32 on any device; TF runs on the CPU).
+    :param b: concentration0, same shape as ``a``.
+    :param need_grad: whether to compute the implicit gradients.
+    :param seeds: ``[K, 2]`` int32 seed pairs, one per member (e.g. :func:`member_seeds`).
+    :returns: tensors with the shape, dtype and device of ``a``.
+    :raises InvalidConcentrationError: as :func:`sample_beta_with_grads`, for the whole batch
+        (the message names the first offending concentration and its member), before TF runs.
+    """
+    fns = _compiled()
+    shape, device, k = a.shape, a.device, a.shape[0]
+    seeds = np.asarray(seeds, np.int32).reshape(k, 2)
+    ab = torch.stack((a.detach().reshape(k, -1), b.detach().reshape(k, -1)), 1)
+    ab = ab.to("cpu", torch.float32).numpy()
+    _check_concentrations(ab)
+    sample, sample_and_grads = fns["bridge"].member_callers(k, ab.shape[2])
+    if not need_grad:
+        z = sample(ab, seeds)
+        return torch.from_numpy(z).reshape(shape).to(device, a.dtype), None, None
+    out = sample_and_grads(ab, seeds)
     z, da, db = torch.from_numpy(out).to(device, a.dtype).unbind(0)
     return z.reshape(shape), da.reshape(shape), db.reshape(shape)
 

@@ -51,6 +51,7 @@ import torch
 from tianshou.data import Batch, ReplayBuffer
 from tianshou.data.stats import InfoStats, TimingStats
 
+from harness import stacking
 from harness import tianshou_compat as compat
 from harness.batches import gather_batch
 from harness.collect import StepCollector
@@ -265,7 +266,7 @@ class Engine(Driver):
         self.group.load_state_dict(model["group"])
         for name, optim in self._optims().items():
             if optim is not None:
-                optim.load_state_dict(model["optim"][name])
+                optim.load_state_dict(stacking.one_tensor_state(model["optim"][name]))
         for generator, saved in zip(self.group.generators or [], model["generators"]):
             generator.set_state(saved)
 

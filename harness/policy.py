@@ -127,17 +127,21 @@ class PolicySpec:
 
 
 def sample_actions(
-    spec: PolicySpec, base: Distribution, deterministic: bool = False
+    spec: PolicySpec,
+    base: Distribution,
+    deterministic: bool = False,
+    sample: torch.Tensor | None = None,
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """The actions of :meth:`FamilySACPolicy.forward` and of a group
     (:class:`harness.update.GroupedSAC`), for any batch shape.
 
     :return: the action ``to_action(z)`` of z ~ ``base`` (``deterministic``: the family's
-        ``eval_action``) and log pi(z) summed over the last axis with a trailing axis of 1
-        (minus A log|da/dz| with ``log_prob_jacobian``).
+        ``eval_action``; ``sample``: that z, drawn by the caller) and log pi(z) summed over the
+        last axis with a trailing axis of 1 (minus A log|da/dz| with ``log_prob_jacobian``).
     """
     dist = Independent(base, 1)
-    sample = spec.family.eval_action(base) if deterministic else dist.rsample()
+    if sample is None:
+        sample = spec.family.eval_action(base) if deterministic else dist.rsample()
     log_prob = dist.log_prob(sample).unsqueeze(-1)
     if spec.log_prob_jacobian and spec.family.log_abs_det:
         log_prob = log_prob - spec.family.log_abs_det * sample.shape[-1]

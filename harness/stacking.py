@@ -2,7 +2,10 @@
 
 A group (:class:`harness.update.GroupedSAC`) holds K harness algorithms' ``nn.Linear`` layers
 stacked along a leading member axis: a weight ``[K, in, out]`` (the transpose of ``nn.Linear``'s
-``[out, in]``) and a bias ``[K, 1, out]``; automatic alpha's ``log_alpha`` as ``[K]``. This
+``[out, in]``) and a bias ``[K, 1, out]``; automatic alpha's ``log_alpha`` as ``[K]``. The
+stacked tensors of one optimiser (the actor's; both critics'; both targets') lie end to end in
+one 1-D storage (:class:`FlatStack`), their gradients in another, so that Adam, the Polyak
+update, zeroing and the gradient check are one tensor each rather than one per layer. This
 module reads the Tianshou module layout (which layers, in which order, with which ReLUs), checks
 that the members are one variant, stacks their weights and Adam states, and maps member k's
 slices back to the keys of ``SAC.state_dict()``. Tianshou's private names go through
@@ -33,6 +36,13 @@ ADAM_KEYS = ("lr", "betas", "eps", "weight_decay", "amsgrad", "maximize", "forea
 ADAM_KEYS += ("capturable", "differentiable", "fused", "decoupled_weight_decay")
 NETWORKS = ("actor", "critic1", "critic2", "critic1_target", "critic2_target")
 """The group's stacked networks (its ``nn.ParameterList`` attributes), in stacking order."""
+FLATS = {
+    "actor": ("actor",),
+    "critics": ("critic1", "critic2"),
+    "targets": ("critic1_target", "critic2_target"),
+}
+"""Each :class:`FlatStack` of a group and the networks it holds, in order (the targets in the
+critics' order, so that the Polyak update is element-wise on two storages)."""
 
 
 @dataclass(frozen=True)
@@ -62,11 +72,59 @@ class ParamLink:
 
 @dataclass(frozen=True, eq=False)
 class OptimLink:
-    """A group optimiser, one member's optimiser, and the parameters they step."""
+    """A group optimiser, one member's optimiser, the parameters they step, and the storage
+    the group's tensors lie in (``None``: log alpha, stepped as it is)."""
 
     group: torch.optim.Optimizer
     member: torch.optim.Optimizer
     params: list[ParamLink]
+    flat: FlatStack | None
+
+
+@dataclass(eq=False)
+class FlatStack:
+    """Stacked tensors laid end to end in one 1-D ``data`` storage.
+
+    ``params`` are the per-layer tensors (``nn.Parameter`` views of ``data``, the autograd
+    leaves the forward passes use); for trained tensors each ``.grad`` is a view of ``grad``,
+    which autograd accumulates into in place (zero it with :meth:`zero_grad`, never set a
+    gradient to ``None``). An optimiser steps ``data`` itself (its ``.grad`` is ``grad``);
+    every op on ``data`` or ``grad`` is element-wise or per layer view, so it computes what the
+    same op per layer computes.
+    """
+
+    data: torch.Tensor
+    grad: torch.Tensor | None
+    params: list[nn.Parameter]
+
+    @classmethod
+    def of(cls, tensors: Sequence[torch.Tensor], requires_grad: bool) -> FlatStack:
+        """Copy ``tensors`` into one storage (and, with ``requires_grad``, zero gradients)."""
+        total = sum(t.numel() for t in tensors)
+        data = torch.empty(total, dtype=tensors[0].dtype, device=tensors[0].device)
+        grad = torch.zeros_like(data) if requires_grad else None
+        stack = cls(data, grad, [])
+        for view, t in zip(stack.views(data, tensors), tensors):
+            view.copy_(t)
+            stack.params.append(nn.Parameter(view, requires_grad=requires_grad))
+        if grad is not None:
+            data.grad = grad
+            for p, g in zip(stack.params, stack.views(grad)):
+                p.grad = g
+        return stack
+
+    def views(
+        self, flat: torch.Tensor, like: Sequence[torch.Tensor] | None = None
+    ) -> list[torch.Tensor]:
+        """``flat`` (``data``, ``grad`` or an optimiser state of ``data``) as per-layer views."""
+        like = self.params if like is None else like
+        chunks = flat.split([t.numel() for t in like])
+        return [c.view(t.shape) for c, t in zip(chunks, like)]
+
+    def zero_grad(self) -> None:
+        """Zero the gradients in place (one op)."""
+        assert self.grad is not None
+        self.grad.zero_()
 
 
 @dataclass(eq=False)
@@ -76,6 +134,8 @@ class StackedNetworks:
     params: dict[str, nn.ParameterList]
     """:data:`NETWORKS` -> weights and biases ``[w0, b0, w1, b1, ...]``; the actor's trunk,
     then head1, then head2."""
+    flats: dict[str, FlatStack]
+    """:data:`FLATS` -> the storage of those networks (critic1's tensors, then critic2's)."""
     trunk_relus: list[bool]
     critic_relus: list[bool]
     slots: dict[str, list[Slot]]
@@ -179,15 +239,15 @@ def check_members(algos: Sequence[SAC]) -> PolicySpec:
 # ------------------------------------------------------------------------------ stacking
 
 
-def _stack(layers_per_member: Sequence[list[Layer]], requires_grad: bool) -> nn.ParameterList:
+def _stack(layers_per_member: Sequence[list[Layer]]) -> list[torch.Tensor]:
     """Weights ``[K, in, out]`` (transposed) and biases ``[K, 1, out]`` of the members' layers."""
     tensors = []
     for i in range(len(layers_per_member[0])):
         lins = [layers[i].linear for layers in layers_per_member]
-        weight = torch.stack([lin.weight.detach().t() for lin in lins]).contiguous()
-        bias = torch.stack([lin.bias.detach() for lin in lins]).unsqueeze(1).contiguous()
+        weight = torch.stack([lin.weight.detach().t() for lin in lins])
+        bias = torch.stack([lin.bias.detach() for lin in lins]).unsqueeze(1)
         tensors += [weight, bias]
-    return nn.ParameterList([nn.Parameter(t, requires_grad=requires_grad) for t in tensors])
+    return tensors
 
 
 def _linear_params(layers: list[Layer]) -> list[tuple[torch.Tensor, Layout]]:
@@ -209,15 +269,23 @@ def stack_networks(algos: Sequence[SAC]) -> StackedNetworks:
     """The members' actors, critics and targets stacked (one architecture, else
     ``ValueError``)."""
     per_member = [network_layers(a) for a in algos]
-    params, slots = {}, {}
+    tensors, slots = {}, {}
     for name in NETWORKS:
         layers = [member[name] for member in per_member]
         what = "the actor architecture" if name == "actor" else name
         same([[tuple(x.linear.weight.shape) for x in ls] for ls in layers], what)
-        params[name] = _stack(layers, requires_grad=not name.endswith("_target"))
+        tensors[name] = _stack(layers)
         slots[name] = _slots(algos[0], layers[0])
+    params, flats = {}, {}
+    for flat, names in FLATS.items():
+        stacked = [t for name in names for t in tensors[name]]
+        flats[flat] = FlatStack.of(stacked, requires_grad=flat != "targets")
+        views = iter(flats[flat].params)
+        for name in names:
+            params[name] = nn.ParameterList([next(views) for _ in tensors[name]])
     return StackedNetworks(
         params=params,
+        flats=flats,
         trunk_relus=[x.relu for x in per_member[0]["actor"][:-2]],
         critic_relus=[x.relu for x in per_member[0]["critic1"]],
         slots=slots,
@@ -281,13 +349,15 @@ def _adam_kwargs(optims: Sequence[torch.optim.Optimizer], what: str) -> dict[str
 def adams(
     group: Any, algos: Sequence[SAC], fused: bool
 ) -> tuple[torch.optim.Adam, torch.optim.Adam, torch.optim.Adam | None]:
-    """The Adams of ``group`` (a :class:`harness.update.GroupedSAC`) over its stacked ``actor``,
-    ``critic_params`` and ``log_alpha`` (automatic alpha) with the members' hyperparameters.
+    """The Adams of ``group`` (a :class:`harness.update.GroupedSAC`) over the storage of its
+    actor and of its critics (:class:`FlatStack`) and over ``log_alpha`` (automatic alpha),
+    with the members' hyperparameters.
 
+    Adam is element-wise, so one Adam over a storage computes what one per layer computes.
     ``fused`` (``--fused-adam``): the actor's and critics' Adam in torch's fused kernel (one
-    kernel per tensor; last-bit rounding differs). Otherwise torch's default on the CPU, the
-    per-tensor loop, becomes its foreach form, which calls the same per-tensor kernels in one
-    call (bitwise equal, ``tests/test_update.py``).
+    kernel; last-bit rounding differs). Otherwise torch's default on the CPU, the per-tensor
+    loop, becomes its foreach form, which calls the same kernels (bitwise equal,
+    ``tests/test_update.py``).
     """
     actor_kw = _adam_kwargs([compat.torch_optimizer(a.policy_optim) for a in algos], "actor")
     critic_optims = [compat.torch_optimizer(a.critic_optim) for a in algos]
@@ -298,8 +368,8 @@ def adams(
             kw.update(fused=True, foreach=None)
         elif kw["foreach"] is None and group.actor[0].device.type == "cpu":
             kw["foreach"] = True
-    actor_optim = torch.optim.Adam(list(group.actor), **actor_kw)
-    critic_optim = torch.optim.Adam(group.critic_params, **critic_kw)
+    actor_optim = torch.optim.Adam([group.flats["actor"].data], **actor_kw)
+    critic_optim = torch.optim.Adam([group.flats["critics"].data], **critic_kw)
     alpha_optim = None
     if group.auto_alpha:
         alpha_kw = _adam_kwargs([compat.torch_optimizer(a.alpha) for a in algos], "alpha")
@@ -309,38 +379,110 @@ def adams(
 
 def optim_links(group: Any, algo: SAC) -> list[OptimLink]:
     """Each optimiser of ``group`` (a :class:`harness.update.GroupedSAC`) with ``algo``'s
-    optimiser and the parameters they step."""
+    optimiser and the parameters they step (critic1's and critic2's links share the group's
+    critic optimiser)."""
     layers = network_layers(algo)
+    flats = group.flats
     sources = [
-        (group.actor_optim, group.actor, layers["actor"], algo.policy_optim),
-        (group.critic_optim, group.critic1, layers["critic1"], algo.critic_optim),
-        (group.critic_optim, group.critic2, layers["critic2"], algo.critic2_optim),
+        (group.actor_optim, flats["actor"], group.actor, layers["actor"], algo.policy_optim),
+        (group.critic_optim, flats["critics"], group.critic1, layers["critic1"], algo.critic_optim),
+        (
+            group.critic_optim,
+            flats["critics"],
+            group.critic2,
+            layers["critic2"],
+            algo.critic2_optim,
+        ),
     ]
     links = []
-    for group_optim, stacked, member_layers, wrapper in sources:
+    for group_optim, flat, stacked, member_layers, wrapper in sources:
         pairs = zip(stacked, _linear_params(member_layers))
         params = [ParamLink(s, p, layout) for s, (p, layout) in pairs]
-        links.append(OptimLink(group_optim, compat.torch_optimizer(wrapper), params))
+        links.append(OptimLink(group_optim, compat.torch_optimizer(wrapper), params, flat))
     if group.alpha_optim is not None:
         params = [ParamLink(group.log_alpha, compat.log_alpha(algo.alpha), "scalar")]
-        links.append(OptimLink(group.alpha_optim, compat.torch_optimizer(algo.alpha), params))
+        optim = compat.torch_optimizer(algo.alpha)
+        links.append(OptimLink(group.alpha_optim, optim, params, None))
     return links
+
+
+def stepped(link: OptimLink) -> torch.Tensor:
+    """The tensor ``link.group`` steps: the storage of ``link.flat``, or log alpha itself."""
+    return link.flat.data if link.flat is not None else link.params[0].stacked
+
+
+def layer_views(link: OptimLink, tensor: torch.Tensor) -> list[torch.Tensor]:
+    """``tensor`` (:func:`stepped`'s shape: the storage, its gradient or an Adam moment) as
+    views, one per tensor of ``link.params``."""
+    if link.flat is None:
+        return [tensor]
+    views = {id(p): v for p, v in zip(link.flat.params, link.flat.views(tensor))}
+    return [views[id(p.stacked)] for p in link.params]
+
+
+def stacked_states(link: OptimLink) -> list[dict[str, torch.Tensor]]:
+    """The group optimiser's state of each of ``link.params``: views of its moments and the
+    shared step count (``{}`` each while fresh)."""
+    state = link.group.state.get(stepped(link), {})
+    out: list[dict[str, torch.Tensor]] = [{} for _ in link.params]
+    for key, value in state.items():
+        views = [value] * len(out) if key == "step" else layer_views(link, value)
+        for entry, view in zip(out, views):
+            entry[key] = view
+    return out
 
 
 def load_optimizer_states(group: Any, algos: Sequence[SAC]) -> None:
     """Stack the members' Adam moments into ``group``'s optimisers (trained members must
     share the step count; fresh ones leave the group's optimisers fresh)."""
     per_member = [optim_links(group, a) for a in algos]
-    for links in zip(*per_member):  # one group optimiser, every member's
+    moments: dict[int, list[dict[str, torch.Tensor]]] = {}  # per stepped tensor, in order
+    targets: dict[int, tuple[torch.optim.Optimizer, torch.Tensor]] = {}
+    for links in zip(*per_member):  # one group optimiser and network, every member's
+        target = stepped(links[0])
+        targets[id(target)] = (links[0].group, target)
         for params in zip(*(link.params for link in links)):  # one tensor, every member's
             states = [link.member.state.get(p.member, {}) for link, p in zip(links, params)]
+            if any(states) and not all(states):
+                raise ValueError("members of a group must all be fresh or all trained")
+            moments.setdefault(id(target), []).append({})
             if not any(states):
                 continue
-            if not all(states):
-                raise ValueError("members of a group must all be fresh or all trained")
             same([float(s["step"]) for s in states], "the Adam step count")
-            new = {"step": states[0]["step"].clone()}
+            new = moments[id(target)][-1]
             for key in states[0]:
-                if key != "step":
-                    new[key] = stacked_layout([s[key] for s in states], params[0].layout)
-            links[0].group.state[params[0].stacked] = new
+                new[key] = (
+                    states[0][key].clone()
+                    if key == "step"
+                    else stacked_layout([s[key] for s in states], params[0].layout)
+                )
+    for key, (optim, target) in targets.items():
+        parts = moments[key]
+        if not any(parts):
+            continue
+        if not all(parts):
+            raise ValueError("members of a group must all be fresh or all trained")
+        same([float(p["step"]) for p in parts], "the Adam step count")
+        state = {"step": parts[0]["step"]}
+        for name in parts[0]:
+            if name != "step":
+                state[name] = torch.cat([p[name].reshape(-1) for p in parts]).view_as(target)
+        optim.state[target] = state
+
+
+def one_tensor_state(state: dict[str, Any]) -> dict[str, Any]:
+    """An Adam ``state_dict`` over per-layer tensors (checkpoints of format 2's first
+    writers) as one over their storage (:class:`FlatStack`): the moments end to end in
+    parameter order; an Adam over one tensor is returned as it is."""
+    groups = state["param_groups"]
+    if len(groups) != 1 or len(groups[0]["params"]) == 1:
+        return state
+    ids, per = groups[0]["params"], state["state"]
+    new_state: dict[int, dict[str, Any]] = {}
+    if any(i in per for i in ids):
+        first = per[ids[0]]
+        new_state[0] = {"step": first["step"]}
+        for key in first:
+            if key != "step":
+                new_state[0][key] = torch.cat([per[i][key].reshape(-1) for i in ids])
+    return {"state": new_state, "param_groups": [{**groups[0], "params": [0]}]}

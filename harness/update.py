@@ -18,12 +18,13 @@ Tianshou's ``SAC.update`` computes (paper, Sec. 2, Eqs. 1-3; Table 3):
 * actor loss ``alpha log pi - min_i Q_i`` with detached critic weights (Tianshou computes the
   critics' weight gradients there and discards them), fixed or per-member automatic alpha
   (``log_alpha`` of shape ``[K]``, its own Adam: Tianshou's ``AutoAlpha``);
-* Adam: one ``torch.optim.Adam`` over the stacked tensors with the members' hyperparameters
-  (on the CPU in torch's foreach form, which runs the per-tensor kernels of torch's default
-  loop: the same bits). Adam is element-wise, so it is K independent Adams; the step counter
-  is shared (all members step together);
-* Polyak: ``tgt <- tau * src + (1 - tau) * tgt`` with Tianshou's rounding (three
-  ``_foreach`` calls).
+* Adam: one ``torch.optim.Adam`` per optimiser over the storage its stacked tensors lie in
+  (:class:`harness.stacking.FlatStack`), with the members' hyperparameters (on the CPU in
+  torch's foreach form, which runs the kernels of torch's default loop: the same bits). Adam
+  is element-wise, so it is K independent Adams over every layer; the step counter is shared
+  (all members step together);
+* Polyak: ``tgt <- tau * src + (1 - tau) * tgt`` with Tianshou's rounding, on the critics'
+  and the targets' storages (three ops).
 
 Layout. :mod:`harness.stacking` reads the Tianshou objects' layers, stacks their weights and
 Adam states and maps member k back to ``SAC.state_dict()``'s keys; :mod:`harness.stacked_ops`
@@ -48,8 +49,9 @@ stream depends on the concentrations, so a change of one member shifts the draws
 others (each draw is still an exact sample of its own distribution).
 
 Divergence. Every update checks each member (distribution parameters at s' and s, critic and
-actor losses, per-member gradient sums, the alpha loss, and Beta-AD's derivative check inside
-the sampler). A member that fails a check is *frozen*: from that point of the update on,
+actor losses, per-member gradient sums -- one sum over all members' gradients, per member only
+when that one is not finite -- the alpha loss, and Beta-AD's derivative check inside the
+sampler). A member that fails a check is *frozen*: from that point of the update on,
 each optimiser step and the Polyak update restore its slices (parameters and Adam moments)
 afterwards, so its state is the one a single run would stop in; it stays frozen for all later
 updates (``active`` mask) and its values cannot reach the other members (every op is per
@@ -65,7 +67,7 @@ stays float32.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from functools import partial
 from typing import Any
@@ -74,8 +76,10 @@ import torch
 from tianshou.algorithm import SAC
 from tianshou.algorithm.modelfree.sac import AutoAlpha
 from torch import nn
+from torch.distributions import Distribution
 
 from distributions import NonFiniteGradientError
+from distributions.streams import rsample_streams, supports_streams
 from harness import stacking
 from harness import tianshou_compat as compat
 from harness.batches import GroupBatch
@@ -153,21 +157,29 @@ def sample_group(
     """a ~ pi and log pi(a) of raw outputs ``[K, B, A]``: member k from ``generators[k]``, or
     (``None``, shared noise) one draw from the global stream for all members. ``check``: also
     the members' distribution parameters. A failing member samples from raw outputs 0 instead
-    (its values are discarded: such a member is frozen)."""
+    (its values are discarded: such a member is frozen).
+
+    Per-member noise draws only the random numbers per member and the rest once for the
+    group (:func:`distributions.streams.rsample_streams`, bitwise the loop over members),
+    except for the heads of :data:`MEMBER_LOOP_ABLATIONS`, and after a sampler error (the
+    generators restored, then the loop finds the failing members)."""
     k = raw1.shape[0]
     ok = torch.ones(k, dtype=torch.bool, device=raw1.device)
     failures: list[str | None] = [None] * k
-    base = spec.distribution(raw1, raw2) if check or generators is None else None
+    base = spec.distribution(raw1, raw2)
     if check:
         ok = finite_parameters(base)
         if not bool(ok.all()):
             raw1, raw2 = _neutral(raw1, ok), _neutral(raw2, ok)
             base = spec.distribution(raw1, raw2)
-    if generators is None:
+    if generators is None or batched_streams(spec, base):
+        saved = [g.get_state() for g in generators or []]
         try:
-            return Sample(*sample_actions(spec, base), ok, failures)
-        except NonFiniteGradientError:
-            pass  # find the failing members one by one (global stream)
+            sample = None if generators is None else rsample_streams(base, generators)
+            return Sample(*sample_actions(spec, base, sample=sample), ok, failures)
+        except NonFiniteGradientError:  # find the failing members one by one
+            for generator, state in zip(generators or [], saved):
+                generator.set_state(state)
     acts, log_probs = [], []
     for i, (r1, r2) in enumerate(zip(raw1.unbind(0), raw2.unbind(0))):
         generator = None if generators is None else generators[i]
@@ -178,6 +190,17 @@ def sample_group(
             ok = ok.clone()
             ok[i] = False
     return Sample(torch.stack(acts), torch.stack(log_probs), ok, failures)
+
+
+MEMBER_LOOP_ABLATIONS = frozenset({"softplus"})
+"""Heads whose batched ``family.make`` is not bitwise the members' at every batch size
+(torch's vectorised ``softplus`` rounds a tensor's scalar tail differently; see
+:mod:`distributions.streams`): per-member noise samples them member by member."""
+
+
+def batched_streams(spec: PolicySpec, base: Distribution) -> bool:
+    """Whether per-member noise can draw ``base`` with :func:`rsample_streams`."""
+    return supports_streams(base) and not MEMBER_LOOP_ABLATIONS & set(spec.options.ablation)
 
 
 def one_step_returns(
@@ -207,49 +230,54 @@ def _neutral(raw: torch.Tensor, ok: torch.Tensor) -> torch.Tensor:
 def flag_nonfinite(
     bad: torch.Tensor,
     losses: Sequence[torch.Tensor],
-    params: Sequence[torch.Tensor],
-    check_grads: bool,
+    grad: torch.Tensor | None = None,
+    views: Callable[[torch.Tensor], list[torch.Tensor]] | None = None,
 ) -> torch.Tensor:
-    """``bad`` or'ed with non-finite losses or (``check_grads``) gradient sums (one transfer)."""
-    grads = [p.grad for p in params if p.grad is not None]
+    """``bad`` or'ed with the members whose losses ``[K]`` are not finite or (``grad``: the
+    stepped tensor's gradient, ``views`` its per-layer views ``[K, ...]``) whose gradient sum
+    is not finite. One sum over every member's gradients and one transfer; only when that sum
+    is not finite, the sum per member."""
     flags = [torch.isfinite(loss) for loss in losses]
-    if check_grads and grads:
-        flags.append(torch.isfinite(per_member_sum(grads)))
+    if grad is not None:
+        flags.append(torch.isfinite(grad.sum()).expand_as(flags[0]))
     ok = torch.stack(flags).all(0).cpu()
+    if grad is not None and views is not None and not bool(ok.all()):
+        flags[-1] = torch.isfinite(per_member_sum(views(grad)))
+        ok = torch.stack(flags).all(0).cpu()
     return bad | ~ok
 
 
 @torch.no_grad()
 def guarded_step(
     step: Any,
-    params: Sequence[torch.Tensor],
+    stepped: torch.Tensor,
+    views: Callable[[torch.Tensor], list[torch.Tensor]],
     optim: torch.optim.Optimizer | None,
     bad: torch.Tensor,
 ) -> None:
-    """Run ``step``; then put the slices of the ``bad`` members (parameters and, for an
-    optimiser, its per-element state; new state zero) back as they were."""
+    """Run ``step`` (of ``stepped``, whose per-layer views ``[K, ...]`` ``views`` gives);
+    then put the slices of the ``bad`` members back as they were: parameters and, for an
+    optimiser, its per-element state (new state zero)."""
     idx = torch.nonzero(bad).flatten().tolist()
     if not idx:
         step()
         return
-    saved = [(p, p[idx].clone(), _state_slices(optim, p, idx)) for p in params]
+    saved = [v[idx].clone() for v in views(stepped)]
+    states = {k: [v[idx].clone() for v in views(t)] for k, t in _moments(optim, stepped).items()}
     step()
-    for p, old, states in saved:
-        p[idx] = old
-        if optim is None:
-            continue
-        for key, value in optim.state[p].items():
-            if key != "step" and value.dim() > 0:
-                value[idx] = states[key] if key in states else 0.0
+    for view, old in zip(views(stepped), saved):
+        view[idx] = old
+    for key, tensor in _moments(optim, stepped).items():
+        for i, view in enumerate(views(tensor)):
+            view[idx] = states[key][i] if key in states else 0.0
 
 
-def _state_slices(
-    optim: torch.optim.Optimizer | None, p: torch.Tensor, idx: list[int]
-) -> dict[str, torch.Tensor]:
+def _moments(optim: torch.optim.Optimizer | None, p: torch.Tensor) -> dict[str, torch.Tensor]:
+    """The per-element state tensors of ``p`` in ``optim`` (Adam's moments)."""
     if optim is None:
         return {}
     state = optim.state.get(p, {})
-    return {k: v[idx].clone() for k, v in state.items() if k != "step" and v.dim() > 0}
+    return {k: v for k, v in state.items() if k != "step" and v.dim() > 0}
 
 
 # ------------------------------------------------------------------------------ the group
@@ -296,6 +324,7 @@ class GroupedSAC(nn.Module):
         nets = stacking.stack_networks(algos)
         for name in stacking.NETWORKS:  # actor, critic1, critic2, critic1_target, ...
             setattr(self, name, nets.params[name])
+        self.flats = nets.flats  # their storages: "actor", "critics", "targets"
         self.trunk_relus, self.critic_relus = nets.trunk_relus, nets.critic_relus
         self.slots = nets.slots
         device = self.actor[0].device
@@ -309,7 +338,6 @@ class GroupedSAC(nn.Module):
             values = [float(a.alpha.value) for a in algos]
             self.register_buffer("fixed_alpha", torch.tensor(values, device=device))
             self.fixed_alpha64 = torch.tensor(values, dtype=torch.float64)  # stats, as Tianshou
-        self.critic_params = [*self.critic1, *self.critic2]
         self.actor_optim, self.critic_optim, self.alpha_optim = stacking.adams(
             self, algos, fused_adam
         )
@@ -394,8 +422,9 @@ class GroupedSAC(nn.Module):
         c1, c2, bad = self._critic_step(batch, returns, bad, dtype)
         actor_loss, now, bad = self._actor_step(batch.obs, bad, dtype)
         alpha_loss, bad = self._alpha_step(now.log_prob, bad)
-        targets = [*self.critic1_target, *self.critic2_target]
-        guarded_step(partial(polyak, self.critic_params, targets, self.tau), targets, None, bad)
+        src, tgt = self.flats["critics"].data, self.flats["targets"].data
+        step = partial(polyak, [src], [tgt], self.tau)
+        guarded_step(step, tgt, self.flats["targets"].views, None, bad)
         finite = ~bad
         self.active &= finite.to(self.active.device)
         values = [actor_loss, c1, c2, self.alpha]
@@ -418,10 +447,11 @@ class GroupedSAC(nn.Module):
         q1, q2 = self.q_values(batch.obs, batch.act, hidden_dtype=dtype)
         td1, td2 = q1.reshape(self.k, -1) - returns, q2.reshape(self.k, -1) - returns
         c1, c2 = td1.pow(2).mean(1), td2.pow(2).mean(1)
-        self.critic_optim.zero_grad()
+        flat = self.flats["critics"]
+        flat.zero_grad()
         (c1.sum() + c2.sum()).backward()
-        bad = flag_nonfinite(bad, [c1, c2], self.critic_params, self.check_finite)
-        guarded_step(self.critic_optim.step, self.critic_params, self.critic_optim, bad)
+        bad = self._flag(bad, [c1, c2], flat.grad, flat.views)
+        guarded_step(self.critic_optim.step, flat.data, flat.views, self.critic_optim, bad)
         return c1, c2, bad
 
     def _actor_step(
@@ -434,11 +464,11 @@ class GroupedSAC(nn.Module):
         alpha = self.alpha.view(-1, 1)
         q_min = torch.min(q1a.reshape(self.k, -1), q2a.reshape(self.k, -1))
         actor_loss = (alpha * now.log_prob.reshape(self.k, -1) - q_min).mean(1)
-        self.actor_optim.zero_grad()
+        flat = self.flats["actor"]
+        flat.zero_grad()
         actor_loss.sum().backward()
-        params = list(self.actor)
-        bad = flag_nonfinite(bad, [actor_loss], params, self.check_finite)
-        guarded_step(self.actor_optim.step, params, self.actor_optim, bad)
+        bad = self._flag(bad, [actor_loss], flat.grad, flat.views)
+        guarded_step(self.actor_optim.step, flat.data, flat.views, self.actor_optim, bad)
         return actor_loss, now, bad
 
     def _alpha_step(
@@ -452,9 +482,21 @@ class GroupedSAC(nn.Module):
         alpha_loss = -(self.log_alpha.view(-1, 1, 1) * deficit).mean((1, 2))
         self.alpha_optim.zero_grad()
         alpha_loss.sum().backward()
-        bad = flag_nonfinite(bad, [alpha_loss], [self.log_alpha], self.check_finite)
-        guarded_step(self.alpha_optim.step, [self.log_alpha], self.alpha_optim, bad)
+        bad = self._flag(bad, [alpha_loss], self.log_alpha.grad, lambda g: [g])
+        guarded_step(self.alpha_optim.step, self.log_alpha, lambda t: [t], self.alpha_optim, bad)
         return alpha_loss, bad
+
+    def _flag(
+        self,
+        bad: torch.Tensor,
+        losses: list[torch.Tensor],
+        grad: torch.Tensor | None,
+        views: Callable[[torch.Tensor], list[torch.Tensor]],
+    ) -> torch.Tensor:
+        """:func:`flag_nonfinite` of the losses, and of the gradients with ``check_finite``."""
+        if not self.check_finite:
+            return flag_nonfinite(bad, losses)
+        return flag_nonfinite(bad, losses, grad, views)
 
     def freeze(self, members: Sequence[int]) -> None:
         """Stop training ``members`` (their state stays as it is)."""

@@ -35,7 +35,7 @@ from harness.config import Config
 from harness.envs import EnvBundle
 from harness.policy import build_algorithm
 from harness.seeding import seed_everything
-from harness.stacking import member_view, optim_links
+from harness.stacking import member_view, optim_links, stacked_states
 from harness.update import GroupedSAC
 from tests.helpers import tolerance, train_updates
 
@@ -114,10 +114,12 @@ def group_member_state(group: GroupedSAC, k: int, algo: SAC) -> dict[str, Any]:
     links = {id(link.member): link for link in optim_links(group, algo)}
     for i, optim in enumerate(optims):
         link = links[id(optim)]
-        by_param = {id(p.member): p for p in link.params}
+        by_param = {
+            id(p.member): (p, s) for p, s in zip(link.params, stacked_states(link), strict=True)
+        }
         for j, param in enumerate(optim.param_groups[0]["params"]):
-            stacked = by_param[id(param)]
-            for key, value in link.group.state.get(stacked.stacked, {}).items():
+            stacked, stacked_state = by_param[id(param)]
+            for key, value in stacked_state.items():
                 view = value.clone() if key == "step" else member_view(value, k, stacked.layout)
                 state[f"optim{i}.{j}.{key}"] = view
     return state
@@ -133,14 +135,17 @@ def group_tensors(group: GroupedSAC) -> dict[str, torch.Tensor]:
     """Every per-member tensor of a group (parameters, targets, alpha, Adam moments)."""
     state = group.state_dict()
     out = {k: v.detach() for k, v in state.items() if v.dim() > 0 and k != "active"}
+    flats = {"actor_optim": group.flats["actor"], "critic_optim": group.flats["critics"]}
     for name in ("actor_optim", "critic_optim", "alpha_optim"):
         optim = getattr(group, name)
         if optim is None:
             continue
-        for i, p in enumerate(optim.param_groups[0]["params"]):
-            for key, value in optim.state.get(p, {}).items():
-                if key != "step":
-                    out[f"{name}.{i}.{key}"] = value
+        (p,) = optim.param_groups[0]["params"]
+        for key, value in optim.state.get(p, {}).items():
+            if key != "step":  # per member: the storage's per-layer views [K, ...]
+                views = flats[name].views(value) if name in flats else [value]
+                for i, view in enumerate(views):
+                    out[f"{name}.{i}.{key}"] = view
     return out
 
 
@@ -612,3 +617,30 @@ def test_foreach_adam_is_the_per_tensor_adam_bitwise() -> None:
             optim.step()
         final.append([p.detach().clone() for p in params])
     assert all(torch.equal(a, b) for a, b in zip(*final, strict=True))
+
+
+def test_one_tensor_state_reads_a_per_layer_adam() -> None:
+    """A checkpoint's Adam over per-layer tensors loads as the Adam over their storage."""
+    from harness.stacking import one_tensor_state
+
+    torch.manual_seed(0)
+    shapes = [(2, 5, 4), (2, 1, 4), (2, 4, 1), (2, 1, 1)]
+    layers = [torch.randn(s) for s in shapes]
+    flat = torch.cat([t.flatten() for t in layers])
+    per_layer = torch.optim.Adam(layers, lr=1e-3, foreach=True)
+    one = torch.optim.Adam([flat], lr=1e-3, foreach=True)
+    fresh = one_tensor_state(torch.optim.Adam(layers).state_dict())
+    assert fresh["state"] == {} and fresh["param_groups"][0]["params"] == [0]
+    for _ in range(3):
+        grads = [torch.randn(s) for s in shapes]
+        for t, g in zip(layers, grads):
+            t.grad = g
+        flat.grad = torch.cat([g.flatten() for g in grads])
+        per_layer.step()
+        one.step()
+    loaded = torch.optim.Adam([flat.clone()], lr=1e-3, foreach=True)
+    loaded.load_state_dict(one_tensor_state(per_layer.state_dict()))
+    (p,) = loaded.param_groups[0]["params"]
+    for key, value in one.state[flat].items():
+        assert torch.equal(loaded.state[p][key], value), key
+    assert one_tensor_state(one.state_dict()) == one.state_dict()
