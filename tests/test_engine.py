@@ -387,21 +387,25 @@ def test_one_member_diverges_alone(tmp_path: Path, pair: Config, how: str) -> No
 def test_beta_ad_sampler_error_freezes_its_member(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    """Beta-AD's derivative check (``NonFiniteGradientError``) raised in member 1's sampler
+    """Beta-AD's derivative check (``NonFiniteGradientError``) failing in member 1's sampler
     mid-run stops member 1 alone (status diverged, the error in the reason, exit 3); member 0
-    finishes. With per-member noise the group samples member by member, so the calls
-    alternate 0, 1, 0, 1, ...: the 1002nd call is member 1's."""
-    from distributions.beta import BetaAD, NonFiniteGradientError
+    finishes. The torch back end is called once per member, 0, 1, 0, 1, ...: the 1002nd call
+    is member 1's. Its derivatives are made NaN for those concentrations, so that the
+    group's batched sample fails and the member loop it falls back to finds member 1."""
+    from distributions import gamma_ad
 
-    calls, original = [0], BetaAD.rsample
+    calls, victim, original = [0], [], gamma_ad.sample_beta_with_grads
 
-    def rsample(self: Any, *args: Any, **kwargs: Any) -> Any:
+    def sample(a: torch.Tensor, b: torch.Tensor, need_grad: bool, **kwargs: Any) -> Any:
         calls[0] += 1
-        if calls[0] == 1002:
-            raise NonFiniteGradientError("non-finite dz/dalpha (injected)")
-        return original(self, *args, **kwargs)
+        if calls[0] == 1002 and need_grad:
+            victim.append(a.clone())
+        z, da, db = original(a, b, need_grad, **kwargs)
+        if need_grad and victim and torch.equal(a, victim[0]):
+            da = torch.full_like(da, float("nan"))
+        return z, da, db
 
-    monkeypatch.setattr(BetaAD, "rsample", rsample)
+    monkeypatch.setattr(gamma_ad, "sample_beta_with_grads", sample)
     cfg = config(tmp_path, dist="beta_ad", ad_backend="torch")
     assert execute(cfg, [0, 1]) == 3
     result = json.loads((run_dir(cfg, 1) / "result.json").read_text())
