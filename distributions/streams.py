@@ -41,7 +41,7 @@ loop restores their states first.
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from typing import Any
 
 import torch
@@ -53,6 +53,7 @@ from distributions.beta import BetaAD, BetaOMT, clamp_sample
 from distributions.normal import Normal, TanhNormal
 
 __all__ = [
+    "POSITION_ROUNDED_HEADS",
     "dirichlet_rsample_streams",
     "register_stream_sampler",
     "rsample_streams",
@@ -76,9 +77,17 @@ def register_stream_sampler(cls: type) -> Callable[[StreamSampler], StreamSample
     return register
 
 
-def supports_streams(dist: Distribution) -> bool:
-    """Whether :func:`rsample_streams` can sample ``dist`` (its exact type is registered)."""
-    return type(dist) in _SAMPLERS
+POSITION_ROUNDED_HEADS = frozenset({"softplus"})
+"""Ablations whose head rounds an element by where it lies in the tensor (torch's vectorised
+``softplus``, see the module docstring): their batched ``family.make`` is not the members' at
+every batch size, so a group samples them member by member."""
+
+
+def supports_streams(dist: Distribution, ablation: Iterable[str] = ()) -> bool:
+    """Whether :func:`rsample_streams` samples ``dist``, made by a head with ``ablation``,
+    bitwise as the member loop: its exact type is registered and no head of
+    :data:`POSITION_ROUNDED_HEADS` made it."""
+    return type(dist) in _SAMPLERS and not POSITION_ROUNDED_HEADS.intersection(ablation)
 
 
 def rsample_streams(dist: Distribution, generators: Sequence[torch.Generator]) -> torch.Tensor:

@@ -434,46 +434,46 @@ def stacked_states(link: OptimLink) -> list[dict[str, torch.Tensor]]:
 
 def load_optimizer_states(group: Any, algos: Sequence[SAC]) -> None:
     """Stack the members' Adam moments into ``group``'s optimisers (trained members must
-    share the step count; fresh ones leave the group's optimisers fresh)."""
+    share the step count; fresh ones leave the group's optimisers fresh): member tensors into
+    stacked ones (:func:`stacked_layout`), these end to end into the stepped tensor."""
     per_member = [optim_links(group, a) for a in algos]
-    moments: dict[int, list[dict[str, torch.Tensor]]] = {}  # per stepped tensor, in order
-    targets: dict[int, tuple[torch.optim.Optimizer, torch.Tensor]] = {}
+    parts: dict[int, tuple[torch.optim.Optimizer, torch.Tensor, list[dict[str, Any]]]] = {}
     for links in zip(*per_member):  # one group optimiser and network, every member's
         target = stepped(links[0])
-        targets[id(target)] = (links[0].group, target)
+        _, _, stacked = parts.setdefault(id(target), (links[0].group, target, []))
         for params in zip(*(link.params for link in links)):  # one tensor, every member's
             states = [link.member.state.get(p.member, {}) for link, p in zip(links, params)]
-            if any(states) and not all(states):
-                raise ValueError("members of a group must all be fresh or all trained")
-            moments.setdefault(id(target), []).append({})
-            if not any(states):
-                continue
-            same([float(s["step"]) for s in states], "the Adam step count")
-            new = moments[id(target)][-1]
-            for key in states[0]:
-                new[key] = (
-                    states[0][key].clone()
-                    if key == "step"
-                    else stacked_layout([s[key] for s in states], params[0].layout)
-                )
-    for key, (optim, target) in targets.items():
-        parts = moments[key]
-        if not any(parts):
+            stacked.append({} if not any(states) else _stacked_state(states, params[0].layout))
+    for optim, target, stacked in parts.values():
+        if not any(stacked):
             continue
-        if not all(parts):
+        if not all(stacked):
             raise ValueError("members of a group must all be fresh or all trained")
-        same([float(p["step"]) for p in parts], "the Adam step count")
-        state = {"step": parts[0]["step"]}
-        for name in parts[0]:
-            if name != "step":
-                state[name] = torch.cat([p[name].reshape(-1) for p in parts]).view_as(target)
+        same([float(p["step"]) for p in stacked], "the Adam step count")
+        state = {"step": stacked[0]["step"]}
+        for key in stacked[0]:
+            if key != "step":
+                state[key] = torch.cat([p[key].reshape(-1) for p in stacked]).view_as(target)
         optim.state[target] = state
 
 
+def _stacked_state(states: list[dict[str, Any]], layout: Layout) -> dict[str, Any]:
+    """The members' Adam states of one tensor as one state of its stacked tensor."""
+    if not all(states):
+        raise ValueError("members of a group must all be fresh or all trained")
+    same([float(s["step"]) for s in states], "the Adam step count")
+    return {
+        key: states[0][key].clone()
+        if key == "step"
+        else stacked_layout([s[key] for s in states], layout)
+        for key in states[0]
+    }
+
+
 def one_tensor_state(state: dict[str, Any]) -> dict[str, Any]:
-    """An Adam ``state_dict`` over per-layer tensors (checkpoints of format 2's first
-    writers) as one over their storage (:class:`FlatStack`): the moments end to end in
-    parameter order; an Adam over one tensor is returned as it is."""
+    """An Adam ``state_dict`` over a group's per-layer tensors (what checkpoints of the
+    per-layer layout hold) as one over their storage (:class:`FlatStack`): the moments end to
+    end in parameter order; an Adam over one tensor is returned as it is."""
     groups = state["param_groups"]
     if len(groups) != 1 or len(groups[0]["params"]) == 1:
         return state

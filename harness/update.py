@@ -76,7 +76,6 @@ import torch
 from tianshou.algorithm import SAC
 from tianshou.algorithm.modelfree.sac import AutoAlpha
 from torch import nn
-from torch.distributions import Distribution
 
 from distributions import NonFiniteGradientError
 from distributions.streams import rsample_streams, supports_streams
@@ -161,8 +160,8 @@ def sample_group(
 
     Per-member noise draws only the random numbers per member and the rest once for the
     group (:func:`distributions.streams.rsample_streams`, bitwise the loop over members),
-    except for the heads of :data:`MEMBER_LOOP_ABLATIONS`, and after a sampler error (the
-    generators restored, then the loop finds the failing members)."""
+    except where :func:`~distributions.streams.supports_streams` says it is not, and after a
+    sampler error (the generators restored, then the loop finds the failing members)."""
     k = raw1.shape[0]
     ok = torch.ones(k, dtype=torch.bool, device=raw1.device)
     failures: list[str | None] = [None] * k
@@ -172,7 +171,7 @@ def sample_group(
         if not bool(ok.all()):
             raw1, raw2 = _neutral(raw1, ok), _neutral(raw2, ok)
             base = spec.distribution(raw1, raw2)
-    if generators is None or batched_streams(spec, base):
+    if generators is None or supports_streams(base, spec.options.ablation):
         saved = [g.get_state() for g in generators or []]
         try:
             sample = None if generators is None else rsample_streams(base, generators)
@@ -190,17 +189,6 @@ def sample_group(
             ok = ok.clone()
             ok[i] = False
     return Sample(torch.stack(acts), torch.stack(log_probs), ok, failures)
-
-
-MEMBER_LOOP_ABLATIONS = frozenset({"softplus"})
-"""Heads whose batched ``family.make`` is not bitwise the members' at every batch size
-(torch's vectorised ``softplus`` rounds a tensor's scalar tail differently; see
-:mod:`distributions.streams`): per-member noise samples them member by member."""
-
-
-def batched_streams(spec: PolicySpec, base: Distribution) -> bool:
-    """Whether per-member noise can draw ``base`` with :func:`rsample_streams`."""
-    return supports_streams(base) and not MEMBER_LOOP_ABLATIONS & set(spec.options.ablation)
 
 
 def one_step_returns(

@@ -450,3 +450,22 @@ def test_tfp_non_finite_derivative_is_raised_explained() -> None:
     with torch.no_grad():  # no derivatives: nothing to check, the same draws
         z = streams.rsample_streams(dist, gens)
     assert bool(torch.isfinite(z).all())
+
+
+def test_a_group_samples_softplus_heads_member_by_member() -> None:
+    """``supports_streams`` refuses the position-rounded heads, and a group's sample of a
+    ``softplus`` Beta at B * A = 15 (not a multiple of 32: the batched head would round some
+    elements differently) is bitwise the member loop's."""
+    from harness.policy import PolicySpec
+    from harness.update import sample_group
+
+    family, options = get_family("beta_omt"), DistOptions(("softplus",), "tfp")
+    raw1, raw2 = _raw(3, 5, 4, "beta_omt", ("softplus",))
+    dist = family.make(raw1, raw2, options)
+    assert not streams.supports_streams(dist, ("softplus",))
+    assert streams.supports_streams(dist, ("no_clip",))
+    gens = _generators(3, 4)
+    _, act, log_prob = _loop(family, options, raw1, raw2, _copies(gens))
+    spec = PolicySpec(family, options, log_prob_jacobian=False, check_finite=True)
+    got = sample_group(spec, raw1, raw2, True, gens)
+    assert torch.equal(got.act, act) and torch.equal(got.log_prob, log_prob)
