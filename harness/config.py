@@ -65,7 +65,7 @@ class Config:
     progress_bar: bool = False
     check_finite: bool = True
     reference_update: bool = False
-    fused_adam: bool = False
+    fused_adam: bool = True
     keep_buffer: bool = False
     precision: str = "fp32"
     group_noise: Noise = DEFAULT_NOISE
@@ -199,8 +199,10 @@ def build_parser() -> argparse.ArgumentParser:
     )
     a(
         "--fused-adam",
-        action="store_true",
-        help="fused Adam kernel in the engine's update (last-bit rounding differs)",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help="Adam in torch's fused kernel in the engine's update (default; --no-fused-adam: "
+        "its foreach form, whose last-bit rounding differs)",
     )
     a(
         "--precision",
@@ -274,10 +276,6 @@ def validate(cfg: Config, members: int = 1) -> Config:
         f"--threads must be in [0, {cores}] (0: all cores), got {cfg.threads}",
     )
     _require(0 <= cfg.seed <= SEED_MAX, f"--seed must be in [0, {SEED_MAX}], got {cfg.seed}")
-    _require(
-        not (cfg.reference_update and cfg.fused_adam),
-        "--fused-adam applies to the engine's update, not to --reference-update",
-    )
     _require(
         cfg.start_steps < cfg.total_steps,
         f"--start-steps ({cfg.start_steps}) must be below --total-steps ({cfg.total_steps})",
@@ -417,6 +415,12 @@ def parse_command(argv: Sequence[str] | None = None) -> Command:
         not (ns["reference_update"] and ns["precision"] != "fp32"),
         "--precision applies to the engine's update, not to --reference-update",
     )
+    _require(
+        not (ns["reference_update"] and ns["fused_adam"]),
+        "--fused-adam applies to the engine's update, not to --reference-update",
+    )
+    if ns["fused_adam"] is None:  # the engine's default; Tianshou's own Adam for the oracle
+        ns["fused_adam"] = not ns["reference_update"]
     cfg = validate(Config(**ns), members=len(seeds))
     cfg.precision = _resolve_precision(cfg)
     return Command(cfg, seeds)

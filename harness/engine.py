@@ -104,8 +104,13 @@ def any_null(value: Any, idx: np.ndarray | slice) -> bool:
     if isinstance(value, np.ndarray):
         if value.size == 0:
             return False
+        kind = value.dtype.kind
+        if kind in "biu":  # bools and integers hold no null
+            return False
         part = value[idx]
-        return part.dtype.kind not in "biu" and bool(np.any(pd.isnull(part)))
+        if kind in "fc":  # pandas.isnull of a float array is isnan (inf is not null)
+            return bool(np.isnan(part).any())
+        return bool(np.any(pd.isnull(part)))
     return bool(np.any(pd.isnull(value)))
 
 

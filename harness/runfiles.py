@@ -41,16 +41,19 @@ PACKAGES += ("tensorflow-probability",)
 
 
 IDENTITY_KEYS = ("task", "dist", "ablation", "hidden_sizes", "seed", "log_prob_jacobian")
-IDENTITY_KEYS += ("group_noise",)
+IDENTITY_KEYS += ("group_noise", "fused_adam")
+HINTS = {"fused_adam": " (resume with --fused-adam or --no-fused-adam, as the run began)"}
 
 
 def check_matches(saved: dict[str, Any], current: dict[str, Any]) -> None:
-    """Refuse to resume a checkpoint made with a different task, dist, network or noise."""
+    """Refuse to resume a checkpoint made with a different task, dist, network, noise or Adam
+    kernel (a run never changes its arithmetic partway)."""
     for key in IDENTITY_KEYS:
         if saved.get(key, current.get(key)) != current.get(key):
+            hint = HINTS.get(key, "")
             raise ckpt.CheckpointError(
                 f"checkpoint mismatch: {key} is {saved.get(key)!r} in the checkpoint, "
-                f"{current.get(key)!r} now"
+                f"{current.get(key)!r} now{hint}"
             )
 
 

@@ -354,10 +354,10 @@ def adams(
     with the members' hyperparameters.
 
     Adam is element-wise, so one Adam over a storage computes what one per layer computes.
-    ``fused`` (``--fused-adam``): the actor's and critics' Adam in torch's fused kernel (one
-    kernel; last-bit rounding differs). Otherwise torch's default on the CPU, the per-tensor
-    loop, becomes its foreach form, which calls the same kernels (bitwise equal,
-    ``tests/test_update.py``).
+    ``fused`` (the default, ``--fused-adam``): the actor's and critics' Adam in torch's fused
+    kernel (one pass over each storage; its last-bit rounding differs from the loop's).
+    Otherwise (``--no-fused-adam``) torch's default on the CPU, the per-tensor loop, becomes
+    its foreach form, which calls the same kernels (bitwise equal, ``tests/test_update.py``).
     """
     actor_kw = _adam_kwargs([compat.torch_optimizer(a.policy_optim) for a in algos], "actor")
     critic_optims = [compat.torch_optimizer(a.critic_optim) for a in algos]

@@ -19,10 +19,10 @@ Tianshou's ``SAC.update`` computes (paper, Sec. 2, Eqs. 1-3; Table 3):
   critics' weight gradients there and discards them), fixed or per-member automatic alpha
   (``log_alpha`` of shape ``[K]``, its own Adam: Tianshou's ``AutoAlpha``);
 * Adam: one ``torch.optim.Adam`` per optimiser over the storage its stacked tensors lie in
-  (:class:`harness.stacking.FlatStack`), with the members' hyperparameters (on the CPU in
-  torch's foreach form, which runs the kernels of torch's default loop: the same bits). Adam
-  is element-wise, so it is K independent Adams over every layer; the step counter is shared
-  (all members step together);
+  (:class:`harness.stacking.FlatStack`), with the members' hyperparameters, in torch's fused
+  kernel (one pass; ``--no-fused-adam``: the foreach form, which runs the kernels of torch's
+  default loop, Tianshou's bits). Adam is element-wise, so it is K independent Adams over
+  every layer; the step counter is shared (all members step together);
 * Polyak: ``tgt <- tau * src + (1 - tau) * tgt`` with Tianshou's rounding, on the critics'
   and the targets' storages (three ops).
 
@@ -289,7 +289,8 @@ class GroupedSAC(nn.Module):
     :param precision: ``"fp32"``, or ``"bf16"``: the hidden layers of :meth:`update`'s passes
         in bfloat16 (:func:`stacked_mlp`); parameters, Adam, heads, critic outputs, losses,
         alpha and the distributions stay float32, and :meth:`act` runs in float32.
-    :param fused_adam: the actor's and critics' Adam in torch's fused kernel.
+    :param fused_adam: the actor's and critics' Adam in torch's fused kernel (the default);
+        ``False``: its foreach form, torch's per-tensor loop's arithmetic.
     """
 
     def __init__(
@@ -298,7 +299,7 @@ class GroupedSAC(nn.Module):
         noise: Noise = DEFAULT_NOISE,
         generators: Sequence[torch.Generator] | None = None,
         precision: str = "fp32",
-        fused_adam: bool = False,
+        fused_adam: bool = True,
     ) -> None:
         super().__init__()
         check_precision(precision)

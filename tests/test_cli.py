@@ -239,3 +239,21 @@ def test_another_tianshou_release_exits_2_with_one_line(tmp_path: Path) -> None:
     assert lines[-1].startswith("mujoco_sac.py: error: tianshou 9.9.9 is installed")
     assert "Traceback" not in proc.stderr
     assert not list(tmp_path.rglob("progress.csv"))
+
+
+def test_adam_kernel_default_and_resume_guard() -> None:
+    """The engine's Adam is the fused kernel unless ``--no-fused-adam``; the oracle keeps
+    Tianshou's Adam; a checkpoint of the other kernel is refused on resume (one line)."""
+    from harness.checkpoint import CheckpointError
+    from harness.config import parse_command
+    from harness.runfiles import check_matches
+
+    assert parse_command([]).config.fused_adam is True
+    assert parse_command(["--no-fused-adam"]).config.fused_adam is False
+    assert parse_command(["--reference-update"]).config.fused_adam is False
+    assert parse_command(["--reference-update", "--no-fused-adam"]).config.fused_adam is False
+    foreach = parse_command(["--no-fused-adam"]).config.to_dict()
+    fused = parse_command([]).config.to_dict()
+    check_matches(fused, fused)
+    with pytest.raises(CheckpointError, match="fused_adam is False in the checkpoint, True now"):
+        check_matches(foreach, fused)

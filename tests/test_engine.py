@@ -520,3 +520,27 @@ def test_kept_buffers_continue_to_more_steps(tmp_path: Path) -> None:
         assert not (d / "buffer").exists()
     with pytest.raises(UsageError, match="--keep-buffer"):
         execute(dataclasses.replace(more, total_steps=800), [0, 1])
+
+
+def test_any_null_is_pandas_isnull_of_every_stored_array() -> None:
+    """The new-transition check reads each stored array at the given positions as
+    ``pandas.isnull`` does (NaN and None are null, inf is not), nested Batches included."""
+    import pandas as pd
+    from tianshou.data import Batch
+
+    from harness.engine import any_null
+
+    arrays = [
+        np.array([1.0, np.nan, 2.0], np.float32),
+        np.array([np.inf, -np.inf, 0.0]),
+        np.array([1 + 1j, complex(np.nan, 0), 0j]),
+        np.array([None, 1, "a"], dtype=object),
+        np.array(["2020-01-01", "NaT", "2020-01-02"], dtype="datetime64[D]"),
+        np.array([1, 2, 3]),
+        np.array([True, False, True]),
+    ]
+    for arr in arrays:
+        for idx in (slice(0, 3), np.array([0]), np.array([1]), np.array([2])):
+            assert any_null(arr, idx) == bool(np.any(pd.isnull(arr[idx]))), (arr, idx)
+    nested = Batch(a=np.zeros((3, 2)), info=Batch(x=np.array([0.0, 0.0, np.nan])))
+    assert not any_null(nested, np.array([0])) and any_null(nested, np.array([2]))
