@@ -11,8 +11,9 @@ Tianshou's ``SAC.update`` on one harness algorithm (:func:`harness.policy.build_
 (``gather_batch`` + ``update``, the engine's update), Hopper's dimensions (obs 11, action 3),
 batch 256, the paper's 256x256 networks, fp32, one thread, from a replay buffer of random
 transitions. Grouped modes: ``shared`` (one noise draw for all members), ``per_member`` (the
-engine's default: a generator per member, distribution calls looped over K) and ``fused``
-(``shared`` with the fused Adam kernel, ``--fused-adam``). Only the update is timed: whole
+engine's default: a generator per member, per-member draws) and ``foreach``
+(``per_member`` with Adam's foreach form, ``--no-fused-adam``; the others use the engine's
+default fused kernel). Only the update is timed: whole
 training steps, environment included, are ``benchmarks/throughput.py``'s.
 
 Measurements are interleaved: every repetition times every configuration once, in an order
@@ -111,9 +112,10 @@ def group_step(
     for seed in range(k):
         seed_everything(seed)
         algos.append(build_algorithm(cfg, envs, CPU))
-    noise = "per_member" if mode == "per_member" else "shared"
+    fused = mode != "foreach"
+    noise = "shared" if mode == "shared" else "per_member"
     gens = [torch.Generator().manual_seed(s) for s in range(k)] if noise == "per_member" else None
-    group = GroupedSAC(algos, noise=noise, generators=gens, fused_adam=mode == "fused")
+    group = GroupedSAC(algos, noise=noise, generators=gens, fused_adam=fused)
     rng = np.random.default_rng(1)
 
     def step() -> None:
@@ -134,7 +136,7 @@ def time_updates(step: Callable, n: int) -> float:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--ks", type=int, nargs="+", default=[1, 2, 5, 10])
-    parser.add_argument("--modes", nargs="+", default=["shared", "per_member", "fused"])
+    parser.add_argument("--modes", nargs="+", default=["shared", "per_member", "foreach"])
     parser.add_argument("--dist", default="beta_omt")
     parser.add_argument("--hidden", type=int, nargs="+", default=[256, 256])
     parser.add_argument("--batch", type=int, default=256)

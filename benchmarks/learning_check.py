@@ -7,7 +7,8 @@
         --compare-only                                   # the runs exist: compare them
 
 Each arm ``LABEL[@COMMIT][=ARGS]`` trains ``mujoco_sac.py --seeds ...`` (one grouped process
-per arm, the arms side by side) into ``LOGDIR/LABEL``; ``@COMMIT`` runs that commit from a git
+per arm, the arms side by side; ``--single``: one ``--seed`` run after another, for a change
+of the group of one) into ``LOGDIR/LABEL``; ``@COMMIT`` runs that commit from a git
 worktree under ``.wt/`` (the previous commit against this one), ``ARGS`` are extra
 ``mujoco_sac.py`` arguments. Two runs of one seed share their first ``--start-steps``
 (uniform-random) steps and then drift apart however small the change, so the comparison is
@@ -74,10 +75,11 @@ def code_dir(arm: Arm) -> Path:
     return path
 
 
-def command(arm: Arm, ns: argparse.Namespace) -> list[str]:
-    seeds = [str(s) for s in ns.seeds]
+def command(arm: Arm, ns: argparse.Namespace, seed: int | None = None) -> list[str]:
+    """The arm's ``mujoco_sac.py`` command: its group, or (``--single``) the run of ``seed``."""
+    seeds = ["--seeds", *map(str, ns.seeds)] if seed is None else ["--seed", str(seed)]
     return [
-        *("mujoco_sac.py", "--task", ns.task, "--dist", ns.dist, "--seeds", *seeds),
+        *("mujoco_sac.py", "--task", ns.task, "--dist", ns.dist, *seeds),
         *("--total-steps", str(ns.total_steps), "--logdir", str(Path(ns.logdir) / arm.label)),
         *arm.args,
     ]
@@ -85,19 +87,33 @@ def command(arm: Arm, ns: argparse.Namespace) -> list[str]:
 
 def shown(arm: Arm, ns: argparse.Namespace) -> str:
     """An arm's command as a user types it (in the arm's checkout)."""
+    if ns.single:
+        return "; ".join("python " + " ".join(command(arm, ns, s)) for s in ns.seeds)
     return "python " + " ".join(command(arm, ns))
 
 
 def train(arms: list[Arm], ns: argparse.Namespace) -> None:
-    """Every arm's grouped process at once; fail with the arm's log on a non-zero exit."""
-    procs = []
-    for arm in arms:
-        log = open(Path(ns.logdir) / f"{arm.label}.log", "w")  # noqa: SIM115
-        cmd = [sys.executable, *command(arm, ns)]
-        procs.append((arm, subprocess.Popen(cmd, cwd=code_dir(arm), stdout=log, stderr=log)))
-    for arm, proc in procs:
-        if proc.wait() != 0:
-            raise SystemExit(f"learning_check.py: arm {arm.label} exited {proc.returncode}")
+    """The arms side by side (each its group, or its runs one after another); fail naming the
+    arm and its log on a non-zero exit."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    here = argparse.Namespace(**{**vars(ns), "logdir": os.path.abspath(ns.logdir)})
+
+    def run_arm(arm: Arm) -> int:  # in the arm's checkout, so the log directory is absolute
+        cwd, path = code_dir(arm), Path(ns.logdir) / f"{arm.label}.log"
+        cmds = [command(arm, here, s) for s in ns.seeds] if ns.single else [command(arm, here)]
+        with open(path, "w") as log:
+            for cmd in cmds:
+                rc = subprocess.run([sys.executable, *cmd], cwd=cwd, stdout=log, stderr=log)
+                if rc.returncode != 0:
+                    return rc.returncode
+        return 0
+
+    with ThreadPoolExecutor(len(arms)) as pool:
+        codes = list(pool.map(run_arm, arms))
+    for arm, code in zip(arms, codes):
+        if code != 0:
+            raise SystemExit(f"learning_check.py: arm {arm.label} exited {code}, see its log")
 
 
 def curve(path: Path) -> tuple[list[int], list[float]]:
@@ -190,6 +206,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2, 3, 4])
     p.add_argument("--total-steps", type=int, default=20_000)
     p.add_argument("--start-steps", type=int, default=10_000, help="the runs' warm-up")
+    p.add_argument("--single", action="store_true", help="--seed runs, not one --seeds group")
     p.add_argument("--compare-only", action="store_true", help="compare existing runs")
     p.add_argument("--out", type=Path, help="also write the report here")
     ns = p.parse_args(argv)

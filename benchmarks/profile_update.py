@@ -12,6 +12,11 @@ operators with the most self CPU time per update, the share of the matrix produc
 (``aten::`` operators called from Python or from autograd's backward, not those inside
 another). The profiler adds its own cost per operator, so the shares matter more than the
 milliseconds; ``benchmarks/throughput.py`` gives the speed.
+
+    python benchmarks/profile_update.py --timer dispatch --updates 10 --rows 25
+
+``--timer dispatch`` times instead every kernel call below autograd by wall clock (the
+products listed by operand shapes) and the update's wall time without the timer beside it.
 """
 
 from __future__ import annotations
@@ -44,27 +49,34 @@ def top_level_ops(events: Any) -> int:
     )
 
 
-def profile_table(k: int, dist: str, updates: int, warmup: int, rows: int) -> str:
-    """The Markdown table of one K."""
-    from torch.profiler import ProfilerActivity, profile
-
+def _group_and_batch(k: int, dist: str, warmup: int) -> tuple[Any, Any, Any]:
+    """An engine of K members as ``mujoco_sac.py --seeds`` builds it (``--warmup`` uniform
+    steps each), one mini-batch per member and the temporary log directory."""
     from benchmarks.throughput import Settings, Variant, config_for
     from harness.batches import gather_batch
     from harness.engine import Engine
 
     s = Settings(warmup=warmup)
     variant = Variant(dist, "engine", base=dist, dist=dist, members=k)
-    with tempfile.TemporaryDirectory() as logdir:
-        engine = Engine(config_for(variant, s, logdir), list(range(k)))
-        engine.start()
-        buffers = [run.buffer for run in engine.runs]
-        indices = [b.sample_indices(s.batch_size) for b in buffers]
-        batch = gather_batch(buffers, indices, engine.device)
+    logdir = tempfile.TemporaryDirectory()
+    engine = Engine(config_for(variant, s, logdir.name), list(range(k)))
+    engine.start()
+    buffers = [run.buffer for run in engine.runs]
+    indices = [b.sample_indices(s.batch_size) for b in buffers]
+    return engine.group, gather_batch(buffers, indices, engine.device), logdir
+
+
+def profile_table(k: int, dist: str, updates: int, warmup: int, rows: int) -> str:
+    """The Markdown table of one K (``torch.profiler``)."""
+    from torch.profiler import ProfilerActivity, profile
+
+    group, batch, logdir = _group_and_batch(k, dist, warmup)
+    with logdir:
         for _ in range(20):
-            engine.group.update(batch)
+            group.update(batch)
         with profile(activities=[ProfilerActivity.CPU]) as prof:
             for _ in range(updates):
-                engine.group.update(batch)
+                group.update(batch)
     events = prof.key_averages()
     total = sum(e.self_cpu_time_total for e in events) / updates / 1e3
     products = sum(e.self_cpu_time_total for e in events if e.key in PRODUCTS) / updates / 1e3
@@ -82,6 +94,62 @@ def profile_table(k: int, dist: str, updates: int, warmup: int, rows: int) -> st
     return "\n".join(out)
 
 
+def dispatch_table(k: int, dist: str, updates: int, warmup: int, rows: int) -> str:
+    """The Markdown table of one K by wall clock per ATen call (``--timer dispatch``): a
+    ``TorchDispatchMode`` times every kernel call below autograd (backward ones included), and
+    the products are listed by operand shapes. Cheaper per call than the profiler; the update's
+    wall time without the mode is measured beside it."""
+    import time
+    from collections import defaultdict
+
+    from torch.utils._python_dispatch import TorchDispatchMode
+
+    seconds: dict[str, float] = defaultdict(float)
+    calls: dict[str, int] = defaultdict(int)
+
+    class Timer(TorchDispatchMode):
+        def __torch_dispatch__(self, func, types, args=(), kwargs=None):  # noqa: ANN001
+            t0 = time.perf_counter()
+            out = func(*args, **(kwargs or {}))
+            key = str(func.overloadpacket)
+            if f"aten::{key}" in PRODUCTS:
+                key += " " + " x ".join(
+                    str(list(a.shape)) for a in args if isinstance(a, torch.Tensor)
+                )
+            seconds[key] += time.perf_counter() - t0
+            calls[key] += 1
+            return out
+
+    group, batch, logdir = _group_and_batch(k, dist, warmup)
+    with logdir:
+        for _ in range(20):
+            group.update(batch)
+        with Timer():
+            for _ in range(updates):
+                group.update(batch)
+        t0 = time.perf_counter()
+        for _ in range(updates):
+            group.update(batch)
+        wall = (time.perf_counter() - t0) / updates * 1e3
+    ms = {key: v / updates * 1e3 for key, v in seconds.items()}
+    total = sum(ms.values())
+    products = sum(v for key, v in ms.items() if f"aten::{key.split()[0]}" in PRODUCTS)
+    out = [
+        f"K = {k}, {dist}: {wall:.2f} ms per update (wall, no timer); under the timer "
+        f"{sum(calls.values()) / updates:.0f} kernel calls, {total:.2f} ms, of which matrix "
+        f"products {products:.2f} ms ({products / total:.0%}) and {total - products:.2f} ms "
+        "outside them",
+        "",
+        "| kernel | ms per update | share | calls per update |",
+        "| --- | ---: | ---: | ---: |",
+    ]
+    for key in sorted(ms, key=lambda key: -ms[key])[:rows]:
+        out.append(
+            f"| `{key}` | {ms[key]:.3f} | {ms[key] / total:.1%} | {calls[key] / updates:.0f} |"
+        )
+    return "\n".join(out)
+
+
 def main(argv: list[str] | None = None) -> int:
     from benchmarks.throughput import machine_line
     from harness.machine import machine_facts
@@ -92,11 +160,18 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--updates", type=int, default=50)
     p.add_argument("--warmup", type=int, default=2000)
     p.add_argument("--rows", type=int, default=15)
+    p.add_argument(
+        "--timer",
+        choices=("profiler", "dispatch"),
+        default="profiler",
+        help="torch.profiler (operator counts), or wall time per kernel call by dispatch",
+    )
     ns = p.parse_args(argv)
     torch.set_num_threads(1)
     print(machine_line(machine_facts("cpu", 1)), "\n")
     for k in ns.ks:
-        print(profile_table(k, ns.dist, ns.updates, ns.warmup, ns.rows), "\n", flush=True)
+        table = profile_table if ns.timer == "profiler" else dispatch_table
+        print(table(k, ns.dist, ns.updates, ns.warmup, ns.rows), "\n", flush=True)
     return 0
 
 

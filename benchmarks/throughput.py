@@ -4,7 +4,7 @@
     python benchmarks/throughput.py                 # stock, beta_omt:reference, beta_omt, group5
     python benchmarks/throughput.py --variants stock beta_omt beta_omt:group5 --steps 300 \
         --repeats 2
-    python benchmarks/throughput.py --variants beta_omt beta_omt:fused beta_omt:group5-shared
+    python benchmarks/throughput.py --variants beta_omt beta_omt:foreach beta_omt:group5-shared
     python benchmarks/throughput.py --variants beta_omt beta_omt:group5-bf16   # bf16 if it pays
     python benchmarks/throughput.py --quick --out /tmp/x   # smoke test, tiny nets, ~30 s
 
@@ -23,10 +23,11 @@ Variants (``--variants``):
 * ``DIST[@AD_BACKEND][+ABLATION...]:reference``: :class:`harness.reference.ReferenceRun`
   (``mujoco_sac.py --reference-update``);
 * ``DIST[@AD_BACKEND][+ABLATION...]``: :class:`harness.engine.Engine` with one seed
-  (``mujoco_sac.py --seed S``); ``DIST:fused`` adds ``--fused-adam``;
-* ``DIST:groupK[-bf16][-shared][-fused]``: the engine with seeds S .. S+K-1
+  (``mujoco_sac.py --seed S``); ``DIST:foreach`` adds ``--no-fused-adam`` (Adam's foreach
+  form instead of the default fused kernel);
+* ``DIST:groupK[-bf16][-shared][-foreach]``: the engine with seeds S .. S+K-1
   (``mujoco_sac.py --seeds``), ``--precision bf16``, ``--group-noise shared``,
-  ``--fused-adam``. A bf16 variant runs only where :func:`harness.machine.resolve_precision`
+  ``--no-fused-adam``. A bf16 variant runs only where :func:`harness.machine.resolve_precision`
   allows bf16; elsewhere it is reported as skipped with the probe's one-line reason.
 
 What is timed. Every measurement builds a fresh run in a temporary log directory: the
@@ -82,7 +83,7 @@ import torch  # noqa: E402
 import harness  # noqa: E402,F401  (before Tianshou: keeps TensorFlow out of TensorBoard)
 from harness.config import Config, UsageError, validate  # noqa: E402
 
-GROUP = re.compile(r"group(\d+)((?:-(?:bf16|shared|fused))*)$")
+GROUP = re.compile(r"group(\d+)((?:-(?:bf16|shared|foreach))*)$")
 PEERS = ("sb3", "plain")
 """The single-run peers a user would pick instead of the harness."""
 
@@ -100,12 +101,12 @@ class Variant:
     members: int = 1
     precision: str = "fp32"
     noise: str = "per_member"
-    fused: bool = False
+    foreach: bool = False  # Adam's foreach form (--no-fused-adam), not the fused default
 
 
 def parse_variant(spec: str) -> Variant:
-    """``stock``, ``BASE:reference``, ``BASE``, ``BASE:fused`` or
-    ``BASE:groupK[-bf16][-shared][-fused]`` with ``BASE = DIST[@AD_BACKEND][+ABLATION...]``."""
+    """``stock``, ``BASE:reference``, ``BASE``, ``BASE:foreach`` or
+    ``BASE:groupK[-bf16][-shared][-foreach]`` with ``BASE = DIST[@AD_BACKEND][+ABLATION...]``."""
     if spec in PEERS or spec == "stock":
         return Variant(spec, spec)
     base, _, mode = spec.partition(":")
@@ -119,13 +120,13 @@ def parse_variant(spec: str) -> Variant:
     }
     if mode == "reference":
         return Variant(spec, "reference", **common)
-    if mode in ("", "fused"):
-        return Variant(spec, "engine", fused=mode == "fused", **common)
+    if mode in ("", "foreach"):
+        return Variant(spec, "engine", foreach=mode == "foreach", **common)
     group = GROUP.match(mode)
     if not group or int(group.group(1)) < 1:
         raise SystemExit(
-            f"throughput.py: bad variant {spec!r} (modes: reference, fused, "
-            "groupK[-bf16][-shared][-fused] with K >= 1)"
+            f"throughput.py: bad variant {spec!r} (modes: reference, foreach, "
+            "groupK[-bf16][-shared][-foreach] with K >= 1)"
         )
     flags = group.group(2).split("-")
     return Variant(
@@ -134,7 +135,7 @@ def parse_variant(spec: str) -> Variant:
         members=int(group.group(1)),
         precision="bf16" if "bf16" in flags else "fp32",
         noise="shared" if "shared" in flags else "per_member",
-        fused="fused" in flags,
+        foreach="foreach" in flags,
         **common,
     )
 
@@ -177,7 +178,7 @@ def config_for(v: Variant, s: Settings, logdir: str) -> Config:
         logdir=logdir,
         checkpoint=False,
         reference_update=v.kind == "reference",
-        fused_adam=v.fused,
+        fused_adam=v.kind != "reference" and not v.foreach,
         precision=v.precision,
         group_noise=v.noise,
     )
