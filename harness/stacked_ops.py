@@ -16,10 +16,9 @@ NARROW, WIDE = 16, 64
 """The rule of :func:`stacked_linear`: in a group of K > 1, a layer with one width up to
 ``NARROW`` and the other at least ``WIDE`` (actor heads, critic outputs, first layers of the
 paper's 256-wide networks) goes through :class:`StackedLinear`, whose products run in the
-layouts MKL's batched GEMM does fast for such shapes. A group of one does so for the narrow
-outputs wider than one (the actor heads) only: there MKL runs the other narrow shapes as fast
-untransposed. Layers that are small in both widths use ``torch.baddbmm`` and its autograd
-backward. ``docs/throughput.md`` has the measurements behind the thresholds."""
+layouts MKL's batched GEMM does fast for such shapes. A group of one, and layers that are small
+in both widths, use ``torch.baddbmm`` and its autograd backward. ``docs/throughput.md`` has the
+measurements behind the thresholds."""
 
 
 def _t(x: torch.Tensor) -> torch.Tensor:
@@ -73,11 +72,10 @@ class StackedLinear(torch.autograd.Function):
 
 def stacked_linear(x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor) -> torch.Tensor:
     """``x @ weight + bias`` per member: ``[K, B, in] x [K, in, out] + [K, 1, out]``:
-    :class:`StackedLinear` for a narrow layer (:data:`NARROW`), else ``torch.baddbmm`` and its
-    autograd backward (the same products)."""
+    :class:`StackedLinear` for a narrow layer of a group (:data:`NARROW`), else
+    ``torch.baddbmm`` and its autograd backward (the same products)."""
     members, fan_in, fan_out = weight.shape
-    narrow = min(fan_in, fan_out) <= NARROW and max(fan_in, fan_out) >= WIDE
-    if narrow and (members > 1 or 1 < fan_out <= NARROW):
+    if members > 1 and min(fan_in, fan_out) <= NARROW and max(fan_in, fan_out) >= WIDE:
         return StackedLinear.apply(x, weight, bias)
     return torch.baddbmm(bias, x, weight)
 

@@ -447,8 +447,8 @@ def test_group_members_equal_k1_groups_with_their_noise(
 ) -> None:
     """Per-member noise: each member of a K = 3 group (Beta-OMT, automatic alpha) equals the
     K = 1 group of its seed and generator over 50 updates, to float32 rounding (losses and
-    all tensors), and draws the same noise stream bitwise. At 256x256 the group's critic
-    outputs and first layers run through ``StackedLinear``, the K = 1 groups' through
+    all tensors), and draws the same noise stream bitwise. At 256x256 the group's heads,
+    critic outputs and first layers run through ``StackedLinear``, the K = 1 groups' through
     ``torch.baddbmm``, so their tensors differ by more than in-kernel rounding where Adam
     divides a rounding-level gradient by a rounding-level second moment: there at least
     99.9 % of every tensor's elements must be within the tolerance and all within 10 x lr."""
