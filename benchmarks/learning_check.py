@@ -21,7 +21,9 @@ episodes every 5000 steps, the paper's protocol):
 For each, the difference of the arms' means over seeds (B - A) with a 95 % percentile
 bootstrap CI over seeds (paired by seed, 10 000 resamples, fixed generator) and the seed
 noise: the standard deviation over seeds of arm A. **Rule**: learning is *unchanged within
-seed noise* when both CIs contain 0; otherwise *changed*. It prints a Markdown report (the
+seed noise* when both CIs contain 0; otherwise *changed*. With 5 seeds a percentile bootstrap
+covers less than 95 %, so the rule flags a rounding-level change more often than 1 in 20: it
+errs towards refusing a change. It prints a Markdown report (the
 rule, the commands, both arms' curves and per-seed numbers) and writes it to ``--out``.
 """
 

@@ -111,8 +111,8 @@ def dispatch_table(k: int, dist: str, updates: int, warmup: int, rows: int) -> s
         def __torch_dispatch__(self, func, types, args=(), kwargs=None):  # noqa: ANN001
             t0 = time.perf_counter()
             out = func(*args, **(kwargs or {}))
-            key = str(func.overloadpacket)
-            if f"aten::{key}" in PRODUCTS:
+            key = func._schema.name  # "aten::bmm"
+            if key in PRODUCTS:
                 key += " " + " x ".join(
                     str(list(a.shape)) for a in args if isinstance(a, torch.Tensor)
                 )
@@ -133,7 +133,7 @@ def dispatch_table(k: int, dist: str, updates: int, warmup: int, rows: int) -> s
         wall = (time.perf_counter() - t0) / updates * 1e3
     ms = {key: v / updates * 1e3 for key, v in seconds.items()}
     total = sum(ms.values())
-    products = sum(v for key, v in ms.items() if f"aten::{key.split()[0]}" in PRODUCTS)
+    products = sum(v for key, v in ms.items() if key.split()[0] in PRODUCTS)
     out = [
         f"K = {k}, {dist}: {wall:.2f} ms per update (wall, no timer); under the timer "
         f"{sum(calls.values()) / updates:.0f} kernel calls, {total:.2f} ms, of which matrix "

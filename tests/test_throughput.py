@@ -146,3 +146,22 @@ def test_run_step_macs_matches_flop_counter() -> None:
             group.update(minibatch)
             group.actor_raw(torch.zeros(k, 1, obs_dim))
         assert counter.get_total_flops() == 2 * k * (macs - elementwise), f"K = {k}"
+
+
+def test_dispatch_timer_finds_the_products() -> None:
+    """``profile_update.py --timer dispatch``: the products are keyed by their operand shapes
+    (the 256x256 layer's ``bmm`` among them) and counted in the products' share."""
+    import re
+
+    import torch
+
+    threads = torch.get_num_threads()
+    try:
+        table = _load(ROOT / "benchmarks" / "profile_update.py").dispatch_table(
+            1, "beta_omt", updates=2, warmup=300, rows=40
+        )
+    finally:
+        torch.set_num_threads(threads)
+    assert "`aten::bmm [1, 256, 256] x [1, 256, 256]`" in table
+    share = re.search(r"matrix products [\d.]+ ms \((\d+)%\)", table)
+    assert share is not None and 20 <= int(share.group(1)) <= 95, table.splitlines()[0]
