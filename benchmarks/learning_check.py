@@ -71,9 +71,11 @@ def code_dir(arm: Arm) -> Path:
         return ROOT
     path = ROOT / ".wt" / f"learn-{arm.commit}"
     if not path.exists():
-        subprocess.run(
-            ["git", "worktree", "add", "--detach", str(path), arm.commit], cwd=ROOT, check=True
-        )
+        cmd = ["git", "worktree", "add", "--detach", str(path), arm.commit]
+        done = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True)
+        if done.returncode != 0:
+            why = (done.stderr.strip().splitlines() or ["git failed"])[-1]
+            raise SystemExit(f"learning_check.py: no worktree of {arm.commit!r}: {why}")
     return path
 
 

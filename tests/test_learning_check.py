@@ -52,3 +52,10 @@ def test_missing_or_short_runs_exit_with_one_line(tmp_path: Path) -> None:
         argv = ["--logdir", str(tmp_path), "--arm", "a", "--arm", "a2", "--compare-only"]
         _write(tmp_path, "a2", BASE)
         learning_check.main([*argv, "--total-steps", "30000"])
+
+
+def test_unknown_commit_exits_with_one_line(tmp_path: Path) -> None:
+    with pytest.raises(SystemExit, match="no worktree of 'nosuchcommit'"):
+        learning_check.code_dir(learning_check.parse_arm("x@nosuchcommit"))
+    with pytest.raises(SystemExit, match="bad --arm"):
+        learning_check.parse_arm("@abc")
