@@ -13,7 +13,10 @@ batch 256, the paper's 256x256 networks, fp32, one thread, from a replay buffer 
 transitions. Grouped modes: ``shared`` (one noise draw for all members), ``per_member`` (the
 engine's default: a generator per member, per-member draws) and ``foreach``
 (``per_member`` with Adam's foreach form, ``--no-fused-adam``; the others use the engine's
-default fused kernel). Only the update is timed: whole
+default fused kernel); ``compiled`` (not run by default) is ``per_member`` with the group's
+forward passes (``actor_raw``, ``q_values``: products, ReLUs and their backward) through
+``torch.compile`` -- the trial of the pure-tensor parts (``docs/throughput.md``). Only the
+update is timed: whole
 training steps, environment included, are ``benchmarks/throughput.py``'s.
 
 Measurements are interleaved: every repetition times every configuration once, in an order
@@ -58,6 +61,8 @@ from harness.update import GroupedSAC  # noqa: E402
 
 OBS_DIM, ACT_DIM = 11, 3
 """Hopper-v4's observation and action dimensions."""
+MODES = ("shared", "per_member", "foreach", "compiled")
+"""The grouped configurations (module docstring); the first three run by default."""
 
 CPU = torch.device("cpu")
 SINGLE = "SAC.update"
@@ -116,6 +121,9 @@ def group_step(
     noise = "shared" if mode == "shared" else "per_member"
     gens = [torch.Generator().manual_seed(s) for s in range(k)] if noise == "per_member" else None
     group = GroupedSAC(algos, noise=noise, generators=gens, fused_adam=fused)
+    if mode == "compiled":  # the instance's methods: the class stays as it is
+        group.actor_raw = torch.compile(group.actor_raw, dynamic=False)
+        group.q_values = torch.compile(group.q_values, dynamic=False)
     rng = np.random.default_rng(1)
 
     def step() -> None:
@@ -136,7 +144,7 @@ def time_updates(step: Callable, n: int) -> float:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--ks", type=int, nargs="+", default=[1, 2, 5, 10])
-    parser.add_argument("--modes", nargs="+", default=["shared", "per_member", "foreach"])
+    parser.add_argument("--modes", nargs="+", choices=MODES, default=list(MODES[:3]))
     parser.add_argument("--dist", default="beta_omt")
     parser.add_argument("--hidden", type=int, nargs="+", default=[256, 256])
     parser.add_argument("--batch", type=int, default=256)
