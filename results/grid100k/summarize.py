@@ -6,7 +6,8 @@
 For each (task, variant) group under ``results/grid100k/runs/``: the commit and CPU kind its
 ``config.json`` records, the wall time of the group (the longest member's, from
 ``result.json``), how many runs ended and how, and every run's final return with the env step
-it was taken at. Unfinished groups are listed as such.
+it was taken at. A group in flight shows "running" and the env step of its last evaluation
+so far; groups not started say so.
 """
 
 from __future__ import annotations
@@ -24,6 +25,13 @@ def _json(path: Path) -> dict | None:
     return json.loads(path.read_text()) if path.exists() else None
 
 
+def _last_step(seed_dir: Path) -> int | None:
+    """The env step of a run's last evaluation row in ``progress.csv`` (``None``: no row)."""
+    path = seed_dir / "progress.csv"
+    rows = path.read_text().splitlines()[1:] if path.exists() else []
+    return int(rows[-1].split(",")[0]) if rows else None
+
+
 def group_row(task: str, variant: str) -> str | None:
     """One table row, or ``None`` where the group has not started."""
     seeds = sorted(RUNS.glob(f"{task}/{variant}/seed_*"), key=lambda p: int(p.name[5:]))
@@ -39,7 +47,11 @@ def group_row(task: str, variant: str) -> str | None:
     finals = [f"{r['final_return_mean']:.1f}" if r else "running" for r in results]
     statuses = sorted({r["status"] for r in ended})
     reasons = [f"seed {r['seed']}: {r['reason']} at {r['last_step']}" for r in ended if r["reason"]]
-    step = ended[0]["final_env_step"] if ended else None
+    if ended:
+        step = str(ended[0]["final_env_step"])
+    else:
+        last = _last_step(seeds[0])
+        statuses, step = ["running"], "" if last is None else f"{last} so far"
     return (
         f"| {task} | {variant} | {cfg['git_commit'][:7]} | {cpu} | "
         f"{'' if wall is None else f'{wall / 3600:.2f} h'} | {len(ended)}/{len(seeds)} "
