@@ -16,8 +16,8 @@ engine's default: a generator per member, per-member draws) and ``foreach``
 default fused kernel); ``compiled`` (not run by default) is ``per_member`` with the group's
 forward passes (``actor_raw``, ``q_values``: products, ReLUs and their backward) through
 ``torch.compile`` -- the trial of the pure-tensor parts (``docs/throughput.md``). Only the
-update is timed: whole
-training steps, environment included, are ``benchmarks/throughput.py``'s.
+update is timed: whole training steps, environment included, are
+``benchmarks/throughput.py``'s.
 
 Measurements are interleaved: every repetition times every configuration once, in an order
 rotated by one per repetition, so load changes hit all alike; the table gives the median over
