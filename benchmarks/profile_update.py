@@ -3,6 +3,7 @@
 
     python benchmarks/profile_update.py                  # K = 1 and 5, beta_omt, Hopper, 256x256
     python benchmarks/profile_update.py --ks 1 --dist tanh_normal --updates 100
+    python benchmarks/profile_update.py --precision bf16   # where bf16 pays (--precision bf16)
 
 Builds the engine as ``mujoco_sac.py --seeds`` does (``--warmup`` uniform-random steps per
 member), gathers one mini-batch per member and profiles ``--updates`` updates on it after 20
@@ -49,15 +50,17 @@ def top_level_ops(events: Any) -> int:
     )
 
 
-def _group_and_batch(k: int, dist: str, warmup: int) -> tuple[Any, Any, Any]:
-    """An engine of K members as ``mujoco_sac.py --seeds`` builds it (``--warmup`` uniform
-    steps each), one mini-batch per member and the temporary log directory."""
+def _group_and_batch(
+    k: int, dist: str, warmup: int, precision: str = "fp32"
+) -> tuple[Any, Any, Any]:
+    """An engine of K members as ``mujoco_sac.py --seeds --precision`` builds it (``--warmup``
+    uniform steps each), one mini-batch per member and the temporary log directory."""
     from benchmarks.throughput import Settings, Variant, config_for
     from harness.batches import gather_batch
     from harness.engine import Engine
 
     s = Settings(warmup=warmup)
-    variant = Variant(dist, "engine", base=dist, dist=dist, members=k)
+    variant = Variant(dist, "engine", base=dist, dist=dist, members=k, precision=precision)
     logdir = tempfile.TemporaryDirectory()
     engine = Engine(config_for(variant, s, logdir.name), list(range(k)))
     engine.start()
@@ -66,11 +69,13 @@ def _group_and_batch(k: int, dist: str, warmup: int) -> tuple[Any, Any, Any]:
     return engine.group, gather_batch(buffers, indices, engine.device), logdir
 
 
-def profile_table(k: int, dist: str, updates: int, warmup: int, rows: int) -> str:
+def profile_table(
+    k: int, dist: str, updates: int, warmup: int, rows: int, precision: str = "fp32"
+) -> str:
     """The Markdown table of one K (``torch.profiler``)."""
     from torch.profiler import ProfilerActivity, profile
 
-    group, batch, logdir = _group_and_batch(k, dist, warmup)
+    group, batch, logdir = _group_and_batch(k, dist, warmup, precision)
     with logdir:
         for _ in range(20):
             group.update(batch)
@@ -81,7 +86,8 @@ def profile_table(k: int, dist: str, updates: int, warmup: int, rows: int) -> st
     total = sum(e.self_cpu_time_total for e in events) / updates / 1e3
     products = sum(e.self_cpu_time_total for e in events if e.key in PRODUCTS) / updates / 1e3
     out = [
-        f"K = {k}, {dist}: {top_level_ops(prof.events()) / updates:.0f} operators per update; "
+        f"K = {k}, {dist}, {precision}: {top_level_ops(prof.events()) / updates:.0f} operators "
+        "per update; "
         f"{total:.2f} ms self CPU per update under the profiler, of which matrix products "
         f"{products:.2f} ms ({products / total:.0%}) and {total - products:.2f} ms outside them",
         "",
@@ -94,7 +100,9 @@ def profile_table(k: int, dist: str, updates: int, warmup: int, rows: int) -> st
     return "\n".join(out)
 
 
-def dispatch_table(k: int, dist: str, updates: int, warmup: int, rows: int) -> str:
+def dispatch_table(
+    k: int, dist: str, updates: int, warmup: int, rows: int, precision: str = "fp32"
+) -> str:
     """The Markdown table of one K by wall clock per ATen call (``--timer dispatch``): a
     ``TorchDispatchMode`` times every kernel call below autograd (backward ones included), and
     the products are listed by operand shapes. Cheaper per call than the profiler; the update's
@@ -120,7 +128,7 @@ def dispatch_table(k: int, dist: str, updates: int, warmup: int, rows: int) -> s
             calls[key] += 1
             return out
 
-    group, batch, logdir = _group_and_batch(k, dist, warmup)
+    group, batch, logdir = _group_and_batch(k, dist, warmup, precision)
     with logdir:
         for _ in range(20):
             group.update(batch)
@@ -135,7 +143,8 @@ def dispatch_table(k: int, dist: str, updates: int, warmup: int, rows: int) -> s
     total = sum(ms.values())
     products = sum(v for key, v in ms.items() if key.split()[0] in PRODUCTS)
     out = [
-        f"K = {k}, {dist}: {wall:.2f} ms per update (wall, no timer); under the timer "
+        f"K = {k}, {dist}, {precision}: {wall:.2f} ms per update (wall, no timer); under the "
+        "timer "
         f"{sum(calls.values()) / updates:.0f} kernel calls, {total:.2f} ms, of which matrix "
         f"products {products:.2f} ms ({products / total:.0%}) and {total - products:.2f} ms "
         "outside them",
@@ -166,12 +175,26 @@ def main(argv: list[str] | None = None) -> int:
         default="profiler",
         help="torch.profiler (operator counts), or wall time per kernel call by dispatch",
     )
+    p.add_argument(
+        "--precision",
+        choices=("fp32", "bf16"),
+        default="fp32",
+        help="the update's hidden layers (bf16 only where mujoco_sac.py allows it)",
+    )
     ns = p.parse_args(argv)
     torch.set_num_threads(1)
+    if ns.precision == "bf16":
+        from harness.machine import PrecisionError, resolve_precision
+
+        try:
+            resolve_precision("bf16", torch.device("cpu"), 1)
+        except PrecisionError as exc:
+            print(f"profile_update.py: {exc}", file=sys.stderr)
+            return 2
     print(machine_line(machine_facts("cpu", 1)), "\n")
     for k in ns.ks:
         table = profile_table if ns.timer == "profiler" else dispatch_table
-        print(table(k, ns.dist, ns.updates, ns.warmup, ns.rows), "\n", flush=True)
+        print(table(k, ns.dist, ns.updates, ns.warmup, ns.rows, ns.precision), "\n", flush=True)
     return 0
 
 

@@ -165,3 +165,32 @@ def test_dispatch_timer_finds_the_products() -> None:
     assert "`aten::bmm [1, 256, 256] x [1, 256, 256]`" in table
     share = re.search(r"matrix products [\d.]+ ms \((\d+)%\)", table)
     assert share is not None and 20 <= int(share.group(1)) <= 95, table.splitlines()[0]
+
+
+def test_profile_update_bf16_refused_where_it_does_not_pay(
+    monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """``profile_update.py --precision bf16`` refuses as ``mujoco_sac.py`` does: one line on
+    stderr and exit 2 where the bf16 probe finds bf16 slower (faked here)."""
+    monkeypatch.setenv("SACBETA_FAKE_BF16", "slow")
+    main = _load(ROOT / "benchmarks" / "profile_update.py").main
+    assert main(["--precision", "bf16", "--ks", "1"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("profile_update.py: --precision bf16"), err
+
+
+def test_profile_update_bf16_table_names_its_precision(monkeypatch: pytest.MonkeyPatch) -> None:
+    """A bf16 profile (the probe faked to pay) profiles the bf16 engine and says so."""
+    import torch
+
+    monkeypatch.setenv("SACBETA_FAKE_BF16", "native")
+    module = _load(ROOT / "benchmarks" / "profile_update.py")
+    threads = torch.get_num_threads()
+    try:
+        group, _, logdir = module._group_and_batch(2, "beta_omt", 300, "bf16")
+        logdir.cleanup()
+        table = module.profile_table(1, "beta_omt", updates=2, warmup=300, rows=5, precision="bf16")
+    finally:
+        torch.set_num_threads(threads)
+    assert group.precision == "bf16"
+    assert table.startswith("K = 1, beta_omt, bf16:"), table.splitlines()[0]

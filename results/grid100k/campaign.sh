@@ -16,6 +16,11 @@
 #   result.json) committed to the checkout's current branch at once, and nothing else.
 # * Its own log: results/grid100k/campaign.log (ignored); the sweep's per-process logs:
 #   results/grid100k/runs/logs/ (ignored).
+# * Checkpoints and buffers are ignored files. Where they do not outlive a session (a fresh
+#   checkout keeps only text files), a run cut off by the session's end cannot resume: delete
+#   its directory, and start only the groups that end within the session, e.g.
+#   CAMPAIGN_TASKS="Ant-v4" CAMPAIGN_DISTS="beta_omt beta_ad" bash results/grid100k/campaign.sh
+#   (phase 2 then runs those tasks x variants only; each defaults to the whole list).
 # Pause it for a speed measurement: kill -STOP -"$(cat results/grid100k/campaign.pgid)",
 # then kill -CONT -"$(cat results/grid100k/campaign.pgid)".
 set -euo pipefail
@@ -27,8 +32,8 @@ log="$here/campaign.log"
 commit="$(git -C "$repo" rev-parse "$(cat "$here/PINNED")")"
 PYTHON="${PYTHON:-$repo/.venv/bin/python}"
 JOBS="${CAMPAIGN_JOBS:-2}"
-BETA_TASKS=(Walker2d-v4 HalfCheetah-v4 Ant-v4 Hopper-v4)
-BETA_DISTS=(beta_omt beta_ad tanh_normal)
+read -ra BETA_TASKS <<<"${CAMPAIGN_TASKS:-Walker2d-v4 HalfCheetah-v4 Ant-v4 Hopper-v4}"
+read -ra BETA_DISTS <<<"${CAMPAIGN_DISTS:-beta_omt beta_ad tanh_normal}"
 
 exec >>"$log" 2>&1
 say() { echo "[$(date -u +%FT%TZ)] $*"; }
