@@ -18,6 +18,8 @@ milliseconds; ``benchmarks/throughput.py`` gives the speed.
 
 ``--timer dispatch`` times instead every kernel call below autograd by wall clock (the
 products listed by operand shapes) and the update's wall time without the timer beside it.
+``--timer step`` times whole env steps of the engine (``Engine.step``) by wall clock, split
+into the update, the mini-batch gathering, the collection forward and the env steps.
 """
 
 from __future__ import annotations
@@ -159,6 +161,69 @@ def dispatch_table(
     return "\n".join(out)
 
 
+def step_table(
+    k: int, dist: str, updates: int, warmup: int, rows: int, precision: str = "fp32"
+) -> str:
+    """One env step of the whole engine split by wall clock (``--timer step``): the
+    collection forward and sampling (``Engine._actions``), the env steps and buffer writes
+    (``Engine._collect``), the mini-batch gathering and bookkeeping of ``Engine._update``
+    and the update itself (``GroupedSAC.update``), over ``updates`` steps after 50 untimed
+    ones. ``rows`` is unused (the table has its five rows)."""
+    import time
+    from collections import defaultdict
+
+    from benchmarks.throughput import Settings, Variant, config_for
+    from harness.engine import Engine
+
+    seconds: dict[str, float] = defaultdict(float)
+
+    def timed(name: str, fn: Any) -> Any:
+        def wrapper(*args: Any, **kwargs: Any) -> Any:
+            t0 = time.perf_counter()
+            try:
+                return fn(*args, **kwargs)
+            finally:
+                seconds[name] += time.perf_counter() - t0
+
+        return wrapper
+
+    s = Settings(warmup=warmup)
+    variant = Variant(dist, "engine", base=dist, dist=dist, members=k, precision=precision)
+    with tempfile.TemporaryDirectory() as logdir:
+        engine = Engine(config_for(variant, s, logdir), list(range(k)))
+        engine.start()
+        for run in engine.runs:
+            run.log.open(None)
+        for name in ("_actions", "_collect", "_update"):
+            setattr(engine, name, timed(name, getattr(engine, name)))
+        engine.group.update = timed("update", engine.group.update)  # type: ignore[method-assign]
+        for _ in range(50):
+            engine.step()
+        seconds.clear()
+        t0 = time.perf_counter()
+        for _ in range(updates):
+            engine.step()
+        wall = (time.perf_counter() - t0) / updates * 1e3
+        for run in engine.runs:
+            run.log.close()
+    ms = {key: v / updates * 1e3 for key, v in seconds.items()}
+    parts = {
+        "`GroupedSAC.update`": ms["update"],
+        "gathering, bookkeeping (`Engine._update` less the update)": ms["_update"] - ms["update"],
+        "collection forward and sampling (`Engine._actions`)": ms["_actions"],
+        "env steps, buffer writes (`Engine._collect`)": ms["_collect"],
+    }
+    parts["the rest of `Engine.step`"] = wall - sum(parts.values())
+    out = [
+        f"K = {k}, {dist}, {precision}: {wall:.2f} ms per env step of the group (wall)",
+        "",
+        "| part | ms per step | share |",
+        "| --- | ---: | ---: |",
+    ]
+    out += [f"| {name} | {v:.3f} | {v / wall:.1%} |" for name, v in parts.items()]
+    return "\n".join(out)
+
+
 def main(argv: list[str] | None = None) -> int:
     from benchmarks.throughput import machine_line
     from harness.machine import machine_facts
@@ -171,9 +236,10 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--rows", type=int, default=15)
     p.add_argument(
         "--timer",
-        choices=("profiler", "dispatch"),
+        choices=("profiler", "dispatch", "step"),
         default="profiler",
-        help="torch.profiler (operator counts), or wall time per kernel call by dispatch",
+        help="torch.profiler (operator counts), wall time per kernel call by dispatch, or "
+        "a whole env step split into update, gathering, collection forward and env steps",
     )
     p.add_argument(
         "--precision",
@@ -193,7 +259,9 @@ def main(argv: list[str] | None = None) -> int:
             return 2
     print(machine_line(machine_facts("cpu", 1)), "\n")
     for k in ns.ks:
-        table = profile_table if ns.timer == "profiler" else dispatch_table
+        table = {"profiler": profile_table, "dispatch": dispatch_table, "step": step_table}[
+            ns.timer
+        ]
         print(table(k, ns.dist, ns.updates, ns.warmup, ns.rows, ns.precision), "\n", flush=True)
     return 0
 

@@ -194,3 +194,24 @@ def test_profile_update_bf16_table_names_its_precision(monkeypatch: pytest.Monke
         torch.set_num_threads(threads)
     assert group.precision == "bf16"
     assert table.startswith("K = 1, beta_omt, bf16:"), table.splitlines()[0]
+
+
+def test_step_timer_accounts_for_the_step() -> None:
+    """``profile_update.py --timer step``: the four timed parts of ``Engine.step`` are each
+    seen (positive) and leave little of the step's wall time unaccounted."""
+    import re
+
+    import torch
+
+    threads = torch.get_num_threads()
+    try:
+        table = _load(ROOT / "benchmarks" / "profile_update.py").step_table(
+            2, "beta_omt", updates=20, warmup=300, rows=0
+        )
+    finally:
+        torch.set_num_threads(threads)
+    wall = float(re.search(r"([\d.]+) ms per env step", table).group(1))
+    parts = [float(v) for v in re.findall(r"^\| [^|]+ \| (-?[\d.]+) \|", table, re.M)]
+    assert len(parts) == 5, table
+    assert all(v > 0 for v in parts[:4]), table
+    assert abs(parts[4]) < 0.2 * wall, table
