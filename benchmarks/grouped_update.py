@@ -4,6 +4,7 @@
     python benchmarks/grouped_update.py                 # K = 1, 2, 5, 10; beta_omt; 256x256
     python benchmarks/grouped_update.py --ks 1 5 --reps 3 --updates 10
     python benchmarks/grouped_update.py --quick         # smoke test (tiny networks)
+    python benchmarks/grouped_update.py --ks 1 5 --modes per_member compiled --precision bf16
 
 What is timed: ``--updates`` consecutive gradient updates (mini-batch gathering included) of
 Tianshou's ``SAC.update`` on one harness algorithm (:func:`harness.policy.build_algorithm`, the
@@ -54,7 +55,12 @@ from tianshou.utils.torch_utils import policy_within_training_step  # noqa: E402
 from harness.batches import gather_batch  # noqa: E402
 from harness.config import Config  # noqa: E402
 from harness.envs import EnvBundle  # noqa: E402
-from harness.machine import describe_cpu, machine_facts  # noqa: E402
+from harness.machine import (  # noqa: E402
+    PrecisionError,
+    describe_cpu,
+    machine_facts,
+    resolve_precision,
+)
 from harness.policy import build_algorithm  # noqa: E402
 from harness.seeding import seed_everything  # noqa: E402
 from harness.update import GroupedSAC  # noqa: E402
@@ -110,9 +116,16 @@ def single_step(cfg: Config, envs: EnvBundle, buffer: ReplayBuffer, batch: int) 
 
 
 def group_step(
-    cfg: Config, envs: EnvBundle, buffer: ReplayBuffer, batch: int, k: int, mode: str
+    cfg: Config,
+    envs: EnvBundle,
+    buffer: ReplayBuffer,
+    batch: int,
+    k: int,
+    mode: str,
+    precision: str = "fp32",
 ) -> Callable:
-    """One grouped update of ``k`` members per call (each member its own indices)."""
+    """One grouped update of ``k`` members per call (each member its own indices), its
+    hidden layers in ``precision`` (``--precision``)."""
     algos = []
     for seed in range(k):
         seed_everything(seed)
@@ -120,7 +133,7 @@ def group_step(
     fused = mode != "foreach"
     noise = "shared" if mode == "shared" else "per_member"
     gens = [torch.Generator().manual_seed(s) for s in range(k)] if noise == "per_member" else None
-    group = GroupedSAC(algos, noise=noise, generators=gens, fused_adam=fused)
+    group = GroupedSAC(algos, noise=noise, generators=gens, fused_adam=fused, precision=precision)
     if mode == "compiled":  # the instance's methods: the class stays as it is
         group.actor_raw = torch.compile(group.actor_raw, dynamic=False)
         group.q_values = torch.compile(group.q_values, dynamic=False)
@@ -153,10 +166,23 @@ def main() -> None:
     parser.add_argument("--warmup", type=int, default=3, help="untimed updates per config")
     parser.add_argument("--quick", action="store_true", help="tiny settings (smoke test)")
     parser.add_argument("--out", help="also write the markdown table to this file")
+    parser.add_argument(
+        "--precision",
+        choices=("fp32", "bf16"),
+        default="fp32",
+        help="the groups' hidden layers (Tianshou's SAC.update stays fp32); bf16 only where "
+        "mujoco_sac.py allows it",
+    )
     args = parser.parse_args()
     if args.quick:
         args.ks, args.hidden, args.reps, args.updates, args.warmup = [1, 2], [32, 32], 2, 3, 1
     torch.set_num_threads(1)
+    if args.precision == "bf16":
+        try:
+            resolve_precision("bf16", CPU, 1)
+        except PrecisionError as exc:
+            print(f"grouped_update.py: {exc}", file=sys.stderr)
+            sys.exit(2)
     torch.distributions.Distribution.set_default_validate_args(False)
     load_before = os.getloadavg()
     envs = spaces_only()
@@ -167,7 +193,7 @@ def main() -> None:
     }
     for mode in args.modes:
         for k in args.ks:
-            configs[(mode, k)] = group_step(cfg, envs, buffer, args.batch, k, mode)
+            configs[(mode, k)] = group_step(cfg, envs, buffer, args.batch, k, mode, args.precision)
     for step in configs.values():
         time_updates(step, args.warmup)
     times: dict[tuple[str, int], list[float]] = {key: [] for key in configs}
@@ -197,7 +223,8 @@ def report(
         f"MKL {facts['mkl_version'] or '-'}",
         "",
         f"Grouped update, {args.dist}, hidden {args.hidden}, batch {args.batch}, obs {OBS_DIM}, "
-        f"act {ACT_DIM}, fp32 (median of {args.reps} x {args.updates} updates)",
+        f"act {ACT_DIM}, groups {args.precision}, SAC.update fp32 (median of {args.reps} x "
+        f"{args.updates} updates)",
         f"load average before {fmt_load(load_before)}, after {fmt_load(load_after)} "
         f"({os.cpu_count()} CPUs)",
         "",
