@@ -215,3 +215,21 @@ def test_step_timer_accounts_for_the_step() -> None:
     assert len(parts) == 5, table
     assert all(v > 0 for v in parts[:4]), table
     assert abs(parts[4]) < 0.2 * wall, table
+
+
+def test_grouped_update_bf16_refused_where_it_does_not_pay() -> None:
+    """``grouped_update.py --precision bf16`` exits 2 with the probe's one line where bf16 is
+    slower (faked here), before it builds anything."""
+    env = {**os.environ, "SACBETA_FAKE_BF16": "slow", "TF_CPP_MIN_LOG_LEVEL": "3"}
+    proc = subprocess.run(
+        [sys.executable, str(ROOT / "benchmarks" / "grouped_update.py"), "--quick"]
+        + ["--precision", "bf16"],
+        capture_output=True,
+        text=True,
+        env=env,
+        timeout=300,
+    )
+    assert proc.returncode == 2, proc.stderr[-2000:]
+    lines = [line for line in proc.stderr.splitlines() if line.startswith("grouped_update.py:")]
+    assert len(lines) == 1 and "--precision bf16 would be slower" in lines[0], proc.stderr
+    assert "Traceback" not in proc.stderr and proc.stdout == ""
