@@ -1,8 +1,9 @@
 """The machine facts and the bf16 probe (``harness.machine``).
 
-These run on any CI machine -- an AVX2-only AMD EPYC or an AMX Intel Xeon -- so nothing here
-asserts what the real hardware has: the real probe is only checked for its bounds and shape,
-and the decisions are checked through the ``SACBETA_FAKE_BF16`` fakes and hand-made probes.
+These run on any CI machine -- an AVX2-only AMD EPYC, an AMD EPYC with AVX-512 and
+AVX512-BF16, or an AMX Intel Xeon -- so nothing here asserts what the real hardware has: the
+real probe is only checked for its bounds and shape, and the decisions are checked through
+the ``SACBETA_FAKE_BF16`` fakes and hand-made probes.
 """
 
 from __future__ import annotations
