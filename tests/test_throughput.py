@@ -148,20 +148,24 @@ def test_run_step_macs_matches_flop_counter() -> None:
         assert counter.get_total_flops() == 2 * k * (macs - elementwise), f"K = {k}"
 
 
+def _profile(fn: str, *args: Any, **kwargs: Any) -> Any:
+    """``benchmarks/profile_update.py``'s ``fn(*args, **kwargs)``, torch's thread count
+    restored afterwards (the script's engines set one thread)."""
+    import torch
+
+    threads = torch.get_num_threads()
+    try:
+        return getattr(_load(ROOT / "benchmarks" / "profile_update.py"), fn)(*args, **kwargs)
+    finally:
+        torch.set_num_threads(threads)
+
+
 def test_dispatch_timer_finds_the_products() -> None:
     """``profile_update.py --timer dispatch``: the products are keyed by their operand shapes
     (the 256x256 layer's ``bmm`` among them) and counted in the products' share."""
     import re
 
-    import torch
-
-    threads = torch.get_num_threads()
-    try:
-        table = _load(ROOT / "benchmarks" / "profile_update.py").dispatch_table(
-            1, "beta_omt", updates=2, warmup=300, rows=40
-        )
-    finally:
-        torch.set_num_threads(threads)
+    table = _profile("dispatch_table", 1, "beta_omt", updates=2, warmup=300, rows=40)
     assert "`aten::bmm [1, 256, 256] x [1, 256, 256]`" in table
     share = re.search(r"matrix products [\d.]+ ms \((\d+)%\)", table)
     assert share is not None and 20 <= int(share.group(1)) <= 95, table.splitlines()[0]
@@ -181,17 +185,10 @@ def test_profile_update_bf16_refused_where_it_does_not_pay(
 
 def test_profile_update_bf16_table_names_its_precision(monkeypatch: pytest.MonkeyPatch) -> None:
     """A bf16 profile (the probe faked to pay) profiles the bf16 engine and says so."""
-    import torch
-
     monkeypatch.setenv("SACBETA_FAKE_BF16", "native")
-    module = _load(ROOT / "benchmarks" / "profile_update.py")
-    threads = torch.get_num_threads()
-    try:
-        group, _, logdir = module._group_and_batch(2, "beta_omt", 300, "bf16")
-        logdir.cleanup()
-        table = module.profile_table(1, "beta_omt", updates=2, warmup=300, rows=5, precision="bf16")
-    finally:
-        torch.set_num_threads(threads)
+    group, _, logdir = _profile("_group_and_batch", 2, "beta_omt", 300, "bf16")
+    logdir.cleanup()
+    table = _profile("profile_table", 1, "beta_omt", 2, 300, 5, precision="bf16")
     assert group.precision == "bf16"
     assert table.startswith("K = 1, beta_omt, bf16:"), table.splitlines()[0]
 
@@ -201,15 +198,7 @@ def test_step_timer_accounts_for_the_step() -> None:
     seen (positive) and leave little of the step's wall time unaccounted."""
     import re
 
-    import torch
-
-    threads = torch.get_num_threads()
-    try:
-        table = _load(ROOT / "benchmarks" / "profile_update.py").step_table(
-            2, "beta_omt", updates=20, warmup=300, rows=0
-        )
-    finally:
-        torch.set_num_threads(threads)
+    table = _profile("step_table", 2, "beta_omt", updates=20, warmup=300, rows=0)
     wall = float(re.search(r"([\d.]+) ms per env step", table).group(1))
     parts = [float(v) for v in re.findall(r"^\| [^|]+ \| (-?[\d.]+) \|", table, re.M)]
     assert len(parts) == 5, table
