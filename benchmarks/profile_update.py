@@ -52,22 +52,30 @@ def top_level_ops(events: Any) -> int:
     )
 
 
+def _started_engine(k: int, dist: str, warmup: int, precision: str, logdir: str) -> Any:
+    """An engine of K members as ``mujoco_sac.py --seeds --precision`` builds it, after its
+    ``--warmup`` uniform steps each, logging into ``logdir``."""
+    from benchmarks.throughput import Settings, Variant, config_for
+    from harness.engine import Engine
+
+    variant = Variant(dist, "engine", base=dist, dist=dist, members=k, precision=precision)
+    engine = Engine(config_for(variant, Settings(warmup=warmup), logdir), list(range(k)))
+    engine.start()
+    return engine
+
+
 def _group_and_batch(
     k: int, dist: str, warmup: int, precision: str = "fp32"
 ) -> tuple[Any, Any, Any]:
-    """An engine of K members as ``mujoco_sac.py --seeds --precision`` builds it (``--warmup``
-    uniform steps each), one mini-batch per member and the temporary log directory."""
-    from benchmarks.throughput import Settings, Variant, config_for
+    """A started engine's group (:func:`_started_engine`), one mini-batch per member and the
+    temporary log directory."""
+    from benchmarks.throughput import Settings
     from harness.batches import gather_batch
-    from harness.engine import Engine
 
-    s = Settings(warmup=warmup)
-    variant = Variant(dist, "engine", base=dist, dist=dist, members=k, precision=precision)
     logdir = tempfile.TemporaryDirectory()
-    engine = Engine(config_for(variant, s, logdir.name), list(range(k)))
-    engine.start()
+    engine = _started_engine(k, dist, warmup, precision, logdir.name)
     buffers = [run.buffer for run in engine.runs]
-    indices = [b.sample_indices(s.batch_size) for b in buffers]
+    indices = [b.sample_indices(Settings().batch_size) for b in buffers]
     return engine.group, gather_batch(buffers, indices, engine.device), logdir
 
 
@@ -172,9 +180,6 @@ def step_table(
     import time
     from collections import defaultdict
 
-    from benchmarks.throughput import Settings, Variant, config_for
-    from harness.engine import Engine
-
     seconds: dict[str, float] = defaultdict(float)
 
     def timed(name: str, fn: Any) -> Any:
@@ -187,11 +192,8 @@ def step_table(
 
         return wrapper
 
-    s = Settings(warmup=warmup)
-    variant = Variant(dist, "engine", base=dist, dist=dist, members=k, precision=precision)
     with tempfile.TemporaryDirectory() as logdir:
-        engine = Engine(config_for(variant, s, logdir), list(range(k)))
-        engine.start()
+        engine = _started_engine(k, dist, warmup, precision, logdir)
         for run in engine.runs:
             run.log.open(None)
         for name in ("_actions", "_collect", "_update"):
