@@ -1307,16 +1307,18 @@ def draw_panel(
         if v not in curves:
             continue
         c = curves[v]
-        m = smooth(c.mean, radius)
-        s = smooth(np.nan_to_num(c.std, nan=0.0), radius)
+        # a curve shorter than the window is drawn as measured: smoothing it would only
+        # average its few points together (SAC-Normal's 1.5e4 curve has two)
+        r = radius if c.steps.size >= 2 * radius + 1 else 0
+        m = smooth(c.mean, r)
+        s = smooth(np.nan_to_num(c.std, nan=0.0), r)
         color = _color(v, i)
         ax.plot(c.steps, m, color=color, lw=1.3, label=curve_label(v, c, panel_end))
         ax.fill_between(c.steps, m - 2 * s, m + 2 * s, color=color, alpha=0.2, lw=0)
         if c.steps.size == 1:  # one evaluation: no line to draw
             ax.errorbar(c.steps, m, yerr=2 * s, fmt="o", color=color, ms=4, capsize=2)
         if panel_end is not None and int(c.steps[-1]) < panel_end:
-            # a shorter horizon: a dot at the unsmoothed final mean (the Table 2 value; the
-            # smoothed curve of a short run is mostly the average of its few evaluations)
+            # a shorter horizon: a dot at the unsmoothed final mean (the Table 2 value)
             ax.plot([c.steps[-1]], [c.mean[-1]], "o", color=color, ms=4)
             notes.append(
                 f"{task}/{v}: runs to env_step {int(c.steps[-1])} "
@@ -1344,7 +1346,8 @@ def figure_note(ddof: int, radius: int) -> str:
     """Footnote of Fig. 1/2: what the curves and the bands are."""
     return (
         f"Mean ± 2 std over seeds; std: {_std_note(ddof)}; "
-        f"curves smoothed by a centred moving average of radius {radius}."
+        f"curves smoothed by a centred moving average of radius {radius} "
+        "(a curve shorter than the window as measured)."
     )
 
 

@@ -603,8 +603,13 @@ def test_horizon_format_and_short_curve_label(tmp_path: Path) -> None:
     fig, ax = plt.subplots()
     notes = plot.draw_panel(ax, "Ant-v4", grouped["Ant-v4"], paper.DISTS)
     labels = ax.get_legend_handles_labels()[1]
+    lines = {line.get_label(): line.get_ydata() for line in ax.get_lines()}
     plt.close(fig)
     assert labels == ["SAC-Beta-AD (n=3)", "SAC-Normal (n=3; to 1.5×10⁴)"]
+    # two evaluations, shorter than the radius-1 window: drawn as measured, not averaged
+    np.testing.assert_allclose(lines["SAC-Normal (n=3; to 1.5×10⁴)"], [-3000.0, -2997.0])
+    ad = plot.aggregate_curve(grouped["Ant-v4"]["beta_ad"], plot.DEFAULT_DDOF)
+    np.testing.assert_allclose(lines["SAC-Beta-AD (n=3)"], plot.smooth(ad.mean, 1))
     assert any("normal: runs to env_step 15000" in n for n in notes)
     table = plot.final_table(grouped, paper.DISTS)
     md = plot.table2_markdown(table)
