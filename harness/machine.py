@@ -92,14 +92,18 @@ class PrecisionError(ValueError):
 
 
 @functools.lru_cache(maxsize=1)
-def _cpuinfo() -> tuple[str | None, frozenset[str]]:
-    """The first CPU's ``model name`` and ``flags`` from ``/proc/cpuinfo`` (None, {} if absent).
+def _cpuinfo() -> tuple[str | None, frozenset[str], str | None]:
+    """The first CPU's ``model name``, ``flags`` and family/model numbers from ``/proc/cpuinfo``
+    (None, {}, None if absent).
 
-    Cached: the hardware does not change under a process, and on a many-core machine the file
-    is large. Reading stops at the first CPU's flags.
+    The numbers ("family 23 model 1") tell CPU generations apart where a VM masks the model
+    name to "AMD EPYC": a Zen 1 and a Zen 2 EPYC both report AVX2 and that name, and their
+    256³ sgemm rates differ by 2.5x. Cached: the hardware does not change under a process, and
+    on a many-core machine the file is large. Reading stops at the first CPU's flags.
     """
     model: str | None = None
     flags: frozenset[str] = frozenset()
+    numbers: dict[str, str] = {}
     try:
         with open("/proc/cpuinfo", encoding="utf-8", errors="replace") as f:
             for line in f:
@@ -109,12 +113,19 @@ def _cpuinfo() -> tuple[str | None, frozenset[str]]:
                 key = key.strip()
                 if key == "model name" and model is None:
                     model = " ".join(value.split()) or None
+                elif key in ("cpu family", "model") and key not in numbers:
+                    numbers[key] = value.strip()
                 elif key == "flags":
                     flags = frozenset(value.split())
                     break
     except OSError:
         pass
-    return model, flags
+    ident = (
+        f"family {numbers['cpu family']} model {numbers['model']}"
+        if numbers.keys() == {"cpu family", "model"}
+        else None
+    )
+    return model, flags, ident
 
 
 @functools.lru_cache(maxsize=1)
@@ -158,7 +169,8 @@ def machine_facts(device: str | torch.device = "cpu", threads: int | None = None
 
     :param device: the run's torch device; a CUDA device adds its GPU's name and capability.
     :param threads: the run's torch thread count, where it sets one; else torch's current one.
-    :return: ``cpu_model``, ``cpu_capability`` (torch's: "AVX2", "AVX512", "DEFAULT", ...),
+    :return: ``cpu_model``, ``cpu_id`` ("family 23 model 1" from ``/proc/cpuinfo``; None
+        where absent), ``cpu_capability`` (torch's: "AVX2", "AVX512", "DEFAULT", ...),
         ``cpu_flags`` (those of :data:`BF16_FLAGS` present), ``logical_cores`` (this process's
         affinity), ``torch_threads``, ``torch_version``, ``mkl_available``, ``mkl_version``,
         ``mkldnn_available``, ``mkldnn_version``, ``numpy_version``, ``python_version``,
@@ -166,12 +178,13 @@ def machine_facts(device: str | torch.device = "cpu", threads: int | None = None
         ``gpu_capability`` (None off CUDA).
     """
     dev = torch.device(device)
-    model, flags = _cpuinfo()
+    model, flags, ident = _cpuinfo()
     mkl_version, dnn_version = _build_versions()
     gpu_name, gpu_capability = _cuda_facts(dev)
     uname = platform.uname()
     return {
         "cpu_model": model or platform.processor() or uname.machine or "unknown CPU",
+        "cpu_id": ident,
         "cpu_capability": str(torch.backends.cpu.get_cpu_capability()),
         "cpu_flags": [flag for flag in BF16_FLAGS if flag in flags],
         "logical_cores": _logical_cores(),
@@ -202,12 +215,17 @@ def _short_model(model: str) -> str:
 
 def describe_cpu(facts: dict[str, Any]) -> str:
     """One short phrase for the CPU of :func:`machine_facts`: its model, torch's capability and
-    any native bf16, e.g. "AMD EPYC 7B13 (AVX2)" or "Intel Xeon Platinum 8480+ (AVX512, AMX-BF16)".
+    any native bf16, e.g. "AMD EPYC 7B13 (AVX2)" or "Intel Xeon Platinum 8480+ (AVX512, AMX-BF16)";
+    a model name without a model number (a VM's "AMD EPYC") gets the family and model numbers,
+    "AMD EPYC family 23 model 1 (AVX2)".
     """
     parts = [str(facts.get("cpu_capability") or "DEFAULT")]
     flags = set(facts.get("cpu_flags") or ())
     parts += [name for flag, name in NATIVE_BF16_FLAGS.items() if flag in flags]
-    return f"{_short_model(str(facts.get('cpu_model') or ''))} ({', '.join(parts)})"
+    model = _short_model(str(facts.get("cpu_model") or ""))
+    if facts.get("cpu_id") and not re.search(r"\d", model):
+        model = f"{model} {facts['cpu_id']}"
+    return f"{model} ({', '.join(parts)})"
 
 
 # ---------------------------------------------------------------------------------------------

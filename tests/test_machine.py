@@ -9,6 +9,8 @@ the ``SACBETA_FAKE_BF16`` fakes and hand-made probes.
 from __future__ import annotations
 
 import json
+import re
+from pathlib import Path
 from typing import Any
 
 import pytest
@@ -32,6 +34,7 @@ from harness.machine import (
 
 FACT_KEYS = {
     "cpu_model",
+    "cpu_id",
     "cpu_capability",
     "cpu_flags",
     "logical_cores",
@@ -71,6 +74,11 @@ def test_facts_are_json_and_complete() -> None:
     assert isinstance(facts["cpu_model"], str) and facts["cpu_model"]
     assert facts["cpu_capability"] == torch.backends.cpu.get_cpu_capability()
     assert set(facts["cpu_flags"]) <= set(BF16_FLAGS)
+    info = Path("/proc/cpuinfo").read_text() if Path("/proc/cpuinfo").exists() else ""
+    family = re.search(r"^cpu family\s*:\s*(\S+)", info, re.M)
+    number = re.search(r"^model\s*:\s*(\S+)", info, re.M)
+    expected = f"family {family[1]} model {number[1]}" if family and number else None
+    assert facts["cpu_id"] == expected
     assert isinstance(facts["logical_cores"], int) and facts["logical_cores"] >= 1
     assert facts["torch_threads"] == torch.get_num_threads()
     assert facts["torch_version"] == torch.__version__
@@ -140,6 +148,9 @@ def test_describe_cpu() -> None:
     old = {"cpu_model": "Intel(R) Xeon(R) CPU E5-2690 v4 @ 2.60GHz", "cpu_capability": "AVX2"}
     assert describe_cpu(old) == "Intel Xeon E5-2690 v4 (AVX2)"
     assert describe_cpu({}) == "unknown CPU (DEFAULT)"
+    masked = {"cpu_model": "AMD EPYC", "cpu_id": "family 23 model 1", "cpu_capability": "AVX2"}
+    assert describe_cpu(masked) == "AMD EPYC family 23 model 1 (AVX2)"
+    assert describe_cpu({**amd, "cpu_id": "family 25 model 1"}) == "AMD EPYC 7B13 (AVX2)"
     described = describe_cpu(machine_facts())
     assert "\n" not in described and described.endswith(")")
 

@@ -82,7 +82,8 @@ def group_row(task: str, variant: str) -> str | None:
     results = [_json(s / "result.json") for s in seeds]
     cfg = next(c for c in configs if c)
     machine = cfg.get("machine", {})
-    cpu = f"{machine.get('cpu_model', '?')} ({machine.get('cpu_capability', '?')})"
+    ident = f" {machine['cpu_id']}" if machine.get("cpu_id") else ""
+    cpu = f"{machine.get('cpu_model', '?')}{ident} ({machine.get('cpu_capability', '?')})"
     ended = [r for r in results if r]
     wall = max((r["wall_time_s"] for r in ended), default=None)
     finals = [f"{r['final_return_mean']:.1f}" if r else "running" for r in results]
