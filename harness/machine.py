@@ -97,9 +97,10 @@ def _cpuinfo() -> tuple[str | None, frozenset[str], str | None]:
     (None, {}, None if absent).
 
     The numbers ("family 23 model 1") tell CPU generations apart where a VM masks the model
-    name to "AMD EPYC": a Zen 1 and a Zen 2 EPYC both report AVX2 and that name, and their
-    256³ sgemm rates differ by 2.5x. Cached: the hardware does not change under a process, and
-    on a many-core machine the file is large. Reading stops at the first CPU's flags.
+    name: the project's AVX2 VMs all report "AMD EPYC", and one of them ran the 256³ sgemm at
+    18 G multiply-adds/s, another at 32-45. Cached: the hardware does not change under a
+    process, and on a many-core machine the file is large. Reading stops at the first CPU's
+    flags.
     """
     model: str | None = None
     flags: frozenset[str] = frozenset()
@@ -216,8 +217,9 @@ def _short_model(model: str) -> str:
 def describe_cpu(facts: dict[str, Any]) -> str:
     """One short phrase for the CPU of :func:`machine_facts`: its model, torch's capability and
     any native bf16, e.g. "AMD EPYC 7B13 (AVX2)" or "Intel Xeon Platinum 8480+ (AVX512, AMX-BF16)";
-    a model name without a model number (a VM's "AMD EPYC") gets the family and model numbers,
-    "AMD EPYC family 23 model 1 (AVX2)".
+    a model name with no digit in it (a VM's "AMD EPYC") gets the family and model numbers,
+    "AMD EPYC family 23 model 1 (AVX2)". Masked names with digits ("QEMU Virtual CPU version
+    2.5+") keep their name only; ``cpu_id`` in the facts has the numbers either way.
     """
     parts = [str(facts.get("cpu_capability") or "DEFAULT")]
     flags = set(facts.get("cpu_flags") or ())

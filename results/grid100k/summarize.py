@@ -11,8 +11,10 @@ was taken at, and their mean. A group in flight shows "running" and the env step
 evaluation so far; groups not started say so.
 
 Below the table: the sum of the ended groups' wall times, and the 10⁶-step projection of each
-group from its own learning-phase rate (seed 0's ``progress.csv``: the median wall time per
-env step over its evaluation intervals, evaluations included).
+group from its own learning-phase rate (the median wall time per env step over its evaluation
+intervals after the first learning epoch, evaluations included; the seed with the most
+evaluations). It keeps evaluations at their 10⁵ cost, which grows as episodes get longer, so
+read it as a rough figure beside ``benchmarks/throughput.py``'s.
 """
 
 from __future__ import annotations
@@ -20,6 +22,8 @@ from __future__ import annotations
 import json
 import sys
 from pathlib import Path
+
+from harness.machine import describe_cpu
 
 HERE = Path(__file__).resolve().parent
 RUNS = HERE / "runs"
@@ -49,28 +53,43 @@ def _seeds(task: str, variant: str) -> list[Path]:
     return sorted(RUNS.glob(f"{task}/{variant}/seed_*"), key=lambda p: int(p.name[5:]))
 
 
+def _learning_rates(rows: list[tuple[int, float]]) -> list[float]:
+    """Wall seconds per env step of each evaluation interval but the first learning epoch
+    (the slowest in every group of the grid), skipping intervals of no steps."""
+    pairs = list(zip(rows, rows[1:]))[1:]
+    return [(t1 - t0) / (s1 - s0) for (s0, t0), (s1, t1) in pairs if s1 > s0]
+
+
 def projected_hours(seed_dir: Path, horizon: int = HORIZON) -> float | None:
     """A group's wall time at ``horizon`` env steps, from its learning-phase rate.
 
-    The rate is the median over evaluation intervals of wall time per env step (a pause or a
-    busy hour lengthens one interval, not the median), leaving out the first learning epoch
-    where there are others: it is the slowest in every group of the grid. The first
-    evaluation follows the uniform-random warm-up, whose time is kept as it was. ``None``
-    without two evaluations with a wall time.
+    The rate is the median over evaluation intervals, after the first learning epoch, of wall
+    time per env step (a pause or a busy hour lengthens one interval, not the median); the
+    time to the first evaluation (the uniform-random warm-up) is kept as it was. ``None``
+    where there is no interval after the first learning epoch (SAC-Normal's 1.5e4 runs).
     """
     rows = [
         (int(r["env_step"]), float(r["wall_time_s"]))
         for r in _rows(seed_dir)
         if r.get("wall_time_s")
     ]
-    if len(rows) < 2:
+    rates = sorted(_learning_rates(rows))
+    if not rates:
         return None
-    rates = [(t1 - t0) / (s1 - s0) for (s0, t0), (s1, t1) in zip(rows, rows[1:])]
-    rates = sorted(rates[1:] or rates)
     mid = len(rates) // 2
     rate = rates[mid] if len(rates) % 2 else (rates[mid - 1] + rates[mid]) / 2
     s0, t0 = rows[0]
     return (t0 + rate * (horizon - s0)) / 3600
+
+
+def _longest(seeds: list[Path]) -> Path:
+    """The seed directory with the most evaluations (a group shares one wall clock, but a
+    seed that diverged early stops recording)."""
+    return max(seeds, key=lambda s: len(_rows(s)))
+
+
+def _fmt(value: float | None) -> str:
+    return "none" if value is None else f"{value:.1f}"
 
 
 def group_row(task: str, variant: str) -> str | None:
@@ -81,23 +100,21 @@ def group_row(task: str, variant: str) -> str | None:
     configs = [_json(s / "config.json") for s in seeds]
     results = [_json(s / "result.json") for s in seeds]
     cfg = next(c for c in configs if c)
-    machine = cfg.get("machine", {})
-    ident = f" {machine['cpu_id']}" if machine.get("cpu_id") else ""
-    cpu = f"{machine.get('cpu_model', '?')}{ident} ({machine.get('cpu_capability', '?')})"
+    cpu = describe_cpu(cfg.get("machine", {}))
     ended = [r for r in results if r]
     wall = max((r["wall_time_s"] for r in ended), default=None)
-    finals = [f"{r['final_return_mean']:.1f}" if r else "running" for r in results]
-    mean = (
-        f"{sum(r['final_return_mean'] for r in ended) / len(ended):.1f}"
-        if ended and len(ended) == len(results)
-        else ""
-    )
+    finals = [_fmt(r["final_return_mean"]) if r else "running" for r in results]
+    values = [r["final_return_mean"] for r in ended if r["final_return_mean"] is not None]
+    steps = sorted({r["final_env_step"] for r in ended})
+    mean = ""
+    if ended and len(ended) == len(results) and values:
+        mean = _fmt(sum(values) / len(values)) + (" (steps differ)" if len(steps) > 1 else "")
     statuses = sorted({r["status"] for r in ended})
     reasons = [f"seed {r['seed']}: {r['reason']} at {r['last_step']}" for r in ended if r["reason"]]
     if ended:
-        step = str(ended[0]["final_env_step"])
+        step = "/".join(str(s) for s in steps)
     else:
-        rows = _rows(seeds[0])
+        rows = _rows(_longest(seeds))
         statuses, step = ["running"], f"{rows[-1]['env_step']} so far" if rows else ""
     return (
         f"| {task} | {variant} | {cfg['git_commit'][:7]} | {cpu} | "
@@ -115,7 +132,7 @@ def cost_lines() -> list[str]:
             results = [_json(s / "result.json") for s in seeds]
             if seeds and all(results):
                 walls.append(max(r["wall_time_s"] for r in results) / 3600)
-                projections[(task, variant)] = projected_hours(seeds[0])
+                projections[(task, variant)] = projected_hours(_longest(seeds))
     if not walls:
         return ["No group has ended yet."]
     known = {k: v for k, v in projections.items() if v is not None}
@@ -126,24 +143,22 @@ def cost_lines() -> list[str]:
     ]
     if known:
         per_variant = {v: [h for (_, var), h in known.items() if var == v] for v in VARIANTS}
-        spans = ", ".join(
-            f"{v} {min(h):.0f}–{max(h):.0f} h"
-            + (" (from its one, first, learning epoch)" if v == "normal" else "")
-            for v, h in per_variant.items()
-            if h
-        )
-        lines.append(
-            f"**At 10⁶ env steps** (each group's median learning-phase rate, projected): "
-            "a group of 5 "
-            f"on one core takes {spans}; one run's share is a fifth of that. "
-            f"The {len(known)} groups projected take {sum(known.values()):.0f} h summed, "
+        spans = ", ".join(f"{v} {min(h):.0f}–{max(h):.0f} h" for v, h in per_variant.items() if h)
+        skipped = sorted({var for k, var in projections if (k, var) not in known})
+        lines += [
+            "",
+            f"**At 10⁶ env steps** (each group's median learning-phase rate, projected; "
+            f"across tasks and the CPU kinds above): a group of 5 on one core takes {spans}; "
+            f"one run's share is a fifth of that. Projected: {len(known)} of the grid's "
+            f"{len(TASKS) * len(VARIANTS)} groups, {sum(known.values()):.0f} h summed, "
             f"{sum(known.values()) / 48:.1f} days at two groups at a time"
             + (
-                "."
-                if len(known) == len(TASKS) * len(VARIANTS)
-                else f" (of the grid's {len(TASKS) * len(VARIANTS)} groups)."
-            )
-        )
+                f"; not projected ({', '.join(skipped)}): no interval after the first "
+                "learning epoch."
+                if skipped
+                else "."
+            ),
+        ]
     return lines
 
 
