@@ -19,7 +19,9 @@ read it as a rough figure beside ``benchmarks/throughput.py``'s.
 
 from __future__ import annotations
 
+import csv
 import json
+import statistics
 import sys
 from pathlib import Path
 
@@ -42,11 +44,10 @@ def _json(path: Path) -> dict | None:
 def _rows(seed_dir: Path) -> list[dict[str, str]]:
     """The evaluation rows of a run's ``progress.csv`` as dicts (none: no file or no row)."""
     path = seed_dir / "progress.csv"
-    lines = path.read_text().splitlines() if path.exists() else []
-    if len(lines) < 2:
+    if not path.exists():
         return []
-    head = lines[0].split(",")
-    return [dict(zip(head, line.split(","))) for line in lines[1:]]
+    with path.open(newline="") as f:
+        return list(csv.DictReader(f))
 
 
 def _seeds(task: str, variant: str) -> list[Path]:
@@ -73,13 +74,11 @@ def projected_hours(seed_dir: Path, horizon: int = HORIZON) -> float | None:
         for r in _rows(seed_dir)
         if r.get("wall_time_s")
     ]
-    rates = sorted(_learning_rates(rows))
+    rates = _learning_rates(rows)
     if not rates:
         return None
-    mid = len(rates) // 2
-    rate = rates[mid] if len(rates) % 2 else (rates[mid - 1] + rates[mid]) / 2
     s0, t0 = rows[0]
-    return (t0 + rate * (horizon - s0)) / 3600
+    return (t0 + statistics.median(rates) * (horizon - s0)) / 3600
 
 
 def _longest(seeds: list[Path]) -> Path:
