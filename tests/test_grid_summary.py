@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import importlib.util
 import json
+import sys
 from pathlib import Path
 
 import pytest
@@ -16,6 +17,7 @@ SCRIPT = ROOT / "results" / "grid100k" / "summarize.py"
 def _load() -> object:
     spec = importlib.util.spec_from_file_location("grid_summarize", SCRIPT)
     module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module  # dataclasses look their module up there
     spec.loader.exec_module(module)
     return module
 
@@ -129,3 +131,135 @@ def test_write_replaces_the_block(tmp_path: Path, monkeypatch: pytest.MonkeyPatc
     with pytest.raises(SystemExit, match="lacks the markers"):
         summarize.write(readme)
     assert summarize.main(["--bogus"]) == 2
+
+
+def _cell(mean: float, n: int = 5, step: int = 100000, statuses: list[str] = ()) -> dict:
+    ours = {
+        "n_seeds": n,
+        "mean": mean,
+        "two_std": 10.0,
+        "min_final_env_step": step,
+        "statuses": list(statuses) or ["finished"] * n,
+    }
+    return {"ours": ours if n else None, "paper": {"mean": -3000.0, "two_std": 6.0}}
+
+
+def _stat(name: str, point: float, ci: tuple[float, float], tasks: list[str]) -> dict:
+    return {"statistic": name, "point": point, "ci": list(ci), "tasks": tasks}
+
+
+def _figures(root: Path) -> Path:
+    """plot.py's two JSON files for a grid of two tasks with one group missing."""
+    figures = root / "figures"
+    figures.mkdir()
+    tasks = {
+        "Ant-v4": {
+            "beta_ad": _cell(57.0),
+            "beta_omt": _cell(70.4, statuses=["finished"] * 4 + ["diverged"]),
+            "tanh_normal": _cell(0.0, n=0),
+            "normal": _cell(-2999.0, step=15000),
+        },
+        "Hopper-v4": {
+            "beta_ad": _cell(300.0, step=40000),
+            "beta_omt": _cell(310.0),
+            "tanh_normal": _cell(700.0),
+            "normal": _cell(3.6, step=15000),
+        },
+    }
+    (figures / "table2.json").write_text(json.dumps({"tasks": tasks}))
+    both = ["Ant-v4", "Hopper-v4"]
+    claims = {
+        "claim1": {
+            "title": "A and B alike",
+            "verdict": "supported",
+            "across_tasks": [_stat("P(beta_ad > beta_omt)", 0.545, (0.345, 0.74), both)],
+        },
+        "claim2": {
+            "title": "Beta competitive",
+            "verdict": "contradicted",
+            "across_tasks": [
+                _stat("P(beta_ad > tanh_normal)", 0.2, (0.02, 0.42), ["Hopper-v4"]),
+                _stat("P(beta_omt > tanh_normal)", 0.14, (0.0, 0.38), ["Hopper-v4"]),
+            ],
+        },
+        "claim3": {
+            "title": "Normal fails",
+            "verdict": "undecided",
+            "task_verdicts": {"Ant-v4": "supported", "Hopper-v4": "undecided"},
+        },
+    }
+    (figures / "claims.json").write_text(json.dumps(claims))
+    return figures
+
+
+def test_readme_block(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """The main README's block: plot.py's cells and verdicts as written, what is missing."""
+    summarize = _load()
+    runs = tmp_path / "runs"
+    monkeypatch.setattr(summarize, "RUNS", runs)
+    monkeypatch.setattr(summarize, "MAIN_README", tmp_path / "README.md")
+    for seed in range(2):
+        steps = [10000, 15000, 20000, 25000]
+        _finish(
+            _run_dir(runs, "Hopper-v4", "beta_omt", seed, steps, [100, 600, 1100, 1600]), seed, 1.0
+        )
+    text = summarize.readme_block(_figures(tmp_path))
+    rows = {line.split("|")[1].strip(): line for line in text.splitlines() if line.startswith("| ")}
+    assert rows["Ant"] == (
+        "| Ant | 57 ± 10 (−3000) | 70 ± 10, 1 diverged (−3000) | not run (−3000) "
+        "| −2999 ± 10 (−3000) |"
+    )
+    assert "| running (−3000) | 310 ± 10 (−3000) |" in rows["Hopper"]
+    assert "| 4 ± 10 (−3000) |" in rows["Hopper"]  # Normal ends at its own horizon
+    assert (
+        "1. A and B alike: **supported**, P(beta_ad > beta_omt) 0.55 [0.34, 0.74] over Ant, Hopper."
+        in text
+    )
+    assert "P(beta_ad > tanh_normal) 0.20 [0.02, 0.42]; P(beta_omt" in text
+    assert "0.14 [0.00, 0.38], each over Hopper." in text
+    assert "3. Normal fails: **undecided** (supported on Ant; undecided on Hopper)." in text
+    assert "fig1_mujoco.png" not in text  # no figure drawn
+    # one group of one thread ended after 2 h; 0.1 s per step after the first learning epoch
+    assert "Time taken: 1 group, 2 h (1 h of the 2 cores). At 10⁶ steps a 5-seed" in text
+    assert f"Beta-OMT {(100 + 0.1 * 990_000) / 3600:.0f}–" in text
+    (tmp_path / "figures" / "fig1_mujoco.png").write_bytes(b"")
+    assert "![Fig. 1 at 10⁵ steps](figures/fig1_mujoco.png)" in summarize.readme_block(
+        tmp_path / "figures"
+    )
+
+
+def test_readme_write_and_missing_figures(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    summarize = _load()
+    monkeypatch.setattr(summarize, "RUNS", tmp_path / "runs")
+    readme = tmp_path / "README.md"
+    monkeypatch.setattr(summarize, "MAIN_README", readme)
+    readme.write_text(f"a\n{summarize.MAIN_BEGIN}\nold\n{summarize.MAIN_END}\nb\n")
+    figures = _figures(tmp_path)
+    assert summarize.main(["--readme", "--write", "--figures", str(figures)]) == 0
+    text = readme.read_text()
+    assert text.startswith(f"a\n{summarize.MAIN_BEGIN}\n**All four tasks") and "old" not in text
+    assert text.endswith(f"{summarize.MAIN_END}\nb\n") and "Time taken" not in text
+    with pytest.raises(SystemExit, match="table2.json not found; run python plot.py"):
+        summarize.main(["--readme", "--figures", str(tmp_path / "none")])
+
+
+def test_two_thread_group(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """A group on 2 threads holds both cores: said in its row, counted twice in the VM's time,
+    and kept out of the one-core spans of the projection."""
+    summarize = _load()
+    monkeypatch.setattr(summarize, "RUNS", tmp_path)
+    steps, walls = [10000, 15000, 20000, 25000], [100, 600, 1100, 1600]
+    for task, threads in (("Hopper-v4", 2), ("Ant-v4", 1)):
+        d = _run_dir(tmp_path, task, "tanh_normal", 0, steps, walls)
+        cfg = json.loads((d / "config.json").read_text())
+        (d / "config.json").write_text(
+            json.dumps({**cfg, "threads": 0, "resolved_threads": threads})
+        )
+        _finish(d, 0, 5.0)
+    assert "| AMD EPYC (AVX2), 2 threads |" in summarize.group_row("Hopper-v4", "tanh_normal")
+    assert "| AMD EPYC (AVX2) |" in summarize.group_row("Ant-v4", "tanh_normal")
+    lines = "\n".join(summarize.cost_lines())
+    assert "2 ended groups, 4.0 h of wall time summed over groups, i.e. about 3.0 h" in lines
+    hours = (100 + 0.1 * 990_000) / 3600
+    assert f"tanh_normal {hours:.0f}–{hours:.0f} h (Hopper-v4 tanh_normal on 2 threads" in lines
+    assert f"{hours * 3 / 48:.1f} days of the 2 cores" in lines

@@ -1,8 +1,9 @@
 #!/usr/bin/env python
 """The per-group facts of the committed grid runs, and what 10⁶ steps would cost.
 
-    python results/grid100k/summarize.py           # print the block
-    python results/grid100k/summarize.py --write   # refresh it in results/grid100k/README.md
+    python results/grid100k/summarize.py                    # print the groups' block
+    python results/grid100k/summarize.py --write            # refresh it in this folder's README
+    python results/grid100k/summarize.py --readme [--write] # the main README's block
 
 For each (task, variant) group under ``results/grid100k/runs/``: the commit and CPU kind its
 ``config.json`` records, the wall time of the group (the longest member's, from
@@ -14,15 +15,24 @@ Below the table: the sum of the ended groups' wall times, and the 10⁶-step pro
 group from its own learning-phase rate (the median wall time per env step over its evaluation
 intervals after the first learning epoch, evaluations included; the seed with the most
 evaluations). It keeps evaluations at their 10⁵ cost, which grows as episodes get longer, so
-read it as a rough figure beside ``benchmarks/throughput.py``'s.
+read it as a rough figure beside ``benchmarks/throughput.py``'s. A group on more than one
+torch thread holds that many cores: the VM's time counts it so, and its projection stands
+apart from the one-core spans.
+
+``--readme``: the main README's grid block, between its ``<!-- grid100k: begin/end -->``
+markers: Table 2 at 10⁵ beside the paper's means and the claims' verdicts with their
+statistics, as ``plot.py`` wrote them (``table2.json``, ``claims.json`` in ``--figures``,
+default ``results/grid100k/figures``), then the time taken and the 10⁶ cost from the runs.
 """
 
 from __future__ import annotations
 
+import argparse
 import csv
 import json
 import statistics
 import sys
+from dataclasses import dataclass, field
 from pathlib import Path
 
 from harness.machine import describe_cpu
@@ -100,6 +110,8 @@ def group_row(task: str, variant: str) -> str | None:
     results = [_json(s / "result.json") for s in seeds]
     cfg = next(c for c in configs if c)
     cpu = describe_cpu(cfg.get("machine", {}))
+    if _threads(cfg) > 1:
+        cpu += f", {_threads(cfg)} threads"
     ended = [r for r in results if r]
     wall = max((r["wall_time_s"] for r in ended), default=None)
     finals = [_fmt(r["final_return_mean"]) if r else "running" for r in results]
@@ -122,35 +134,86 @@ def group_row(task: str, variant: str) -> str | None:
     )
 
 
-def cost_lines() -> list[str]:
-    """The sum of the ended groups' wall times and the 10⁶-step projection."""
-    walls, projections = [], {}
+def _threads(cfg: dict) -> int:
+    """The torch threads a run used (``config.json``; one where it does not say)."""
+    return int(cfg.get("resolved_threads") or cfg.get("threads") or 1)
+
+
+@dataclass
+class Costs:
+    """The ended groups' wall hours and their 10⁶-step projections (``None``: not projectable),
+    each with the torch threads the group ran on, keyed by (task, variant)."""
+
+    walls: dict[tuple[str, str], float] = field(default_factory=dict)
+    projected: dict[tuple[str, str], float | None] = field(default_factory=dict)
+    threads: dict[tuple[str, str], int] = field(default_factory=dict)
+
+    def vm_hours(self) -> float:
+        """The ended groups' core-hours over the VM's 2 cores."""
+        return sum(h * self.threads[k] for k, h in self.walls.items()) / 2
+
+    def core_days(self) -> float:
+        """The projected groups' core-hours over the VM's 2 cores, in days."""
+        known = {k: h for k, h in self.projected.items() if h is not None}
+        return sum(h * self.threads[k] for k, h in known.items()) / 48
+
+    def spans(self) -> dict[str, tuple[float, float]]:
+        """Per variant, the fewest and most projected hours of its one-thread groups."""
+        out = {}
+        for variant in VARIANTS:
+            hours = [
+                h
+                for (t, v), h in self.projected.items()
+                if v == variant and h is not None and self.threads[(t, v)] == 1
+            ]
+            if hours:
+                out[variant] = (min(hours), max(hours))
+        return out
+
+
+def costs() -> Costs:
+    """:class:`Costs` of every group whose runs have all ended."""
+    out = Costs()
     for variant in VARIANTS:
         for task in TASKS:
             seeds = _seeds(task, variant)
             results = [_json(s / "result.json") for s in seeds]
             if seeds and all(results):
-                walls.append(max(r["wall_time_s"] for r in results) / 3600)
-                projections[(task, variant)] = projected_hours(_longest(seeds))
-    if not walls:
+                key = (task, variant)
+                out.walls[key] = max(r["wall_time_s"] for r in results) / 3600
+                out.projected[key] = projected_hours(_longest(seeds))
+                out.threads[key] = _threads(_json(seeds[0] / "config.json") or {})
+    return out
+
+
+def cost_lines() -> list[str]:
+    """The sum of the ended groups' wall times and the 10⁶-step projection."""
+    c = costs()
+    if not c.walls:
         return ["No group has ended yet."]
-    known = {k: v for k, v in projections.items() if v is not None}
+    walls = list(c.walls.values())
+    known = {k: v for k, v in c.projected.items() if v is not None}
     lines = [
         f"**Time taken**: {len(walls)} ended group{'s' * (len(walls) != 1)}, "
         f"{sum(walls):.1f} h of wall time summed over groups, i.e. about "
-        f"{sum(walls) / 2:.1f} h of the 2-core VM at two groups at a time."
+        f"{c.vm_hours():.1f} h of the 2-core VM (a group on one core takes half the VM)."
     ]
     if known:
-        per_variant = {v: [h for (_, var), h in known.items() if var == v] for v in VARIANTS}
-        spans = ", ".join(f"{v} {min(h):.0f}–{max(h):.0f} h" for v, h in per_variant.items() if h)
-        skipped = sorted({var for k, var in projections if (k, var) not in known})
+        spans = ", ".join(f"{v} {lo:.0f}–{hi:.0f} h" for v, (lo, hi) in c.spans().items())
+        wide = [
+            f"{t} {v} on {c.threads[(t, v)]} threads {h:.0f} h"
+            for (t, v), h in known.items()
+            if c.threads[(t, v)] > 1
+        ]
+        skipped = sorted({var for k, var in c.projected if (k, var) not in known})
         lines += [
             "",
             f"**At 10⁶ env steps** (each group's median learning-phase rate, projected; "
-            f"across tasks and the CPU kinds above): a group of 5 on one core takes {spans}; "
-            f"one run's share is a fifth of that. Projected: {len(known)} of the grid's "
+            f"across tasks and the CPU kinds above): a group of 5 on one core takes {spans}"
+            + (f" ({'; '.join(wide)})" if wide else "")
+            + f"; one run's share is a fifth of that. Projected: {len(known)} of the grid's "
             f"{len(TASKS) * len(VARIANTS)} groups, {sum(known.values()):.0f} h summed, "
-            f"{sum(known.values()) / 48:.1f} days at two groups at a time"
+            f"{c.core_days():.1f} days of the 2 cores"
             + (
                 f"; not projected ({', '.join(skipped)}): no interval after the first "
                 "learning epoch."
@@ -175,22 +238,158 @@ def block() -> str:
     return "\n".join(lines + [""] + cost_lines())
 
 
-def write(readme: Path = README) -> None:
-    """Replace the text between the ``BEGIN`` and ``END`` markers of ``readme``."""
-    text = readme.read_text()
-    head, sep, rest = text.partition(BEGIN)
-    _, sep2, tail = rest.partition(END)
+def write(readme: Path = README, text: str | None = None) -> None:
+    """Replace the text between the ``BEGIN`` and ``END`` markers of ``readme`` with ``text``
+    (default: :func:`block`)."""
+    _replace(readme, BEGIN, END, block() if text is None else text)
+
+
+def _replace(path: Path, begin: str, end: str, text: str) -> None:
+    old = path.read_text()
+    head, sep, rest = old.partition(begin)
+    _, sep2, tail = rest.partition(end)
     if not (sep and sep2):
-        raise SystemExit(f"summarize.py: {readme} lacks the markers {BEGIN} and {END}")
-    readme.write_text(f"{head}{BEGIN}\n{block()}\n{END}{tail}")
+        raise SystemExit(f"summarize.py: {path} lacks the markers {begin} and {end}")
+    path.write_text(f"{head}{begin}\n{text}\n{end}{tail}")
+
+
+# ---------------------------------------------------------------------------------------------
+# The main README's block: plot.py's table and verdicts, and the cost
+# ---------------------------------------------------------------------------------------------
+
+MAIN_README = HERE.parents[1] / "README.md"
+FIGURES = HERE / "figures"
+MAIN_BEGIN = "<!-- grid100k: begin -->"
+MAIN_END = "<!-- grid100k: end -->"
+#: The env steps each variant's runs go to (SAC-Normal settles within 5e3 learning steps).
+HORIZONS = {"normal": 15_000, "beta_omt": 100_000, "beta_ad": 100_000, "tanh_normal": 100_000}
+COLUMNS = {"beta_ad": "Beta-AD", "beta_omt": "Beta-OMT", "tanh_normal": "TanhNormal"}
+COLUMNS["normal"] = "Normal (1.5 × 10⁴)"
+
+
+def _num(x: float) -> str:
+    return f"{x:.0f}".replace("-", "−")
+
+
+def _cell(cell: dict, variant: str) -> str:
+    """ "mean ± 2 std (the paper's mean)", or what is missing: "not run", "running"."""
+    ours, paper = cell.get("ours") or {}, cell.get("paper") or {}
+    theirs = f" ({_num(paper['mean'])})" if paper.get("mean") is not None else ""
+    if not ours.get("n_seeds"):
+        return f"not run{theirs}"
+    if ours["min_final_env_step"] < HORIZONS[variant] and "diverged" not in ours["statuses"]:
+        return f"running{theirs}"
+    diverged = ours["statuses"].count("diverged")
+    mark = f", {diverged} diverged" if diverged else ""
+    return f"{_num(ours['mean'])} ± {_num(ours['two_std'])}{mark}{theirs}"
+
+
+def _stat(entry: dict) -> str:
+    lo, hi = entry["ci"]
+    return f"{entry['statistic']} {entry['point']:.2f} [{lo:.2f}, {hi:.2f}]"
+
+
+def _short(tasks: list[str]) -> str:
+    if len(tasks) == len(TASKS):
+        return f"all {len(TASKS)} tasks"
+    return ", ".join(t.removesuffix("-v4") for t in tasks)
+
+
+def claim_line(number: int, claim: dict) -> str:
+    """One sentence of a claim of ``claims.json``: its verdict, with the numbers behind it."""
+    head = f"{number}. {claim['title']}: **{claim['verdict']}**"
+    if number == 3:
+        by = {}
+        for task, verdict in claim["task_verdicts"].items():
+            by.setdefault(verdict, []).append(task)
+        if len(by) == 1:
+            return f"{head} (on {_short(next(iter(by.values())))})."
+        return head + " (" + "; ".join(f"{v} on {_short(t)}" for v, t in by.items()) + ")."
+    entries = claim["across_tasks"]
+    if len(entries) > 1 and len({tuple(e["tasks"]) for e in entries}) == 1:  # name it once
+        stats = "; ".join(map(_stat, entries)) + f", each over {_short(entries[0]['tasks'])}"
+    else:
+        stats = "; ".join(f"{_stat(e)} over {_short(e['tasks'])}" for e in entries)
+    return f"{head}, {stats}." if stats else f"{head}."
+
+
+def _load_figures(figures: Path) -> tuple[dict, dict]:
+    files = [figures / "table2.json", figures / "claims.json"]
+    for f in files:
+        if not f.exists():
+            raise SystemExit(
+                f"summarize.py: {f} not found; run python plot.py --root "
+                "results/grid100k/runs --out results/grid100k/figures first"
+            )
+    return tuple(json.loads(f.read_text()) for f in files)
+
+
+def _rel(path: Path) -> Path:
+    """``path`` as the main README links it: relative to its folder where it lies below."""
+    base = MAIN_README.parent
+    return path.relative_to(base) if path.is_relative_to(base) else path
+
+
+def readme_block(figures: Path = FIGURES) -> str:
+    """The main README's grid block, from ``plot.py``'s ``table2.json`` and ``claims.json``
+    in ``figures`` and the committed runs' wall times."""
+    table, claims = _load_figures(figures)
+    rel = _rel(figures)
+    lines = [
+        f"**All four tasks at 10⁵ steps**, 5 seeds ([results/grid100k/]({_rel(README)}): "
+        "commands, per-seed returns, CPUs, wall times): mean final return ± 2 std (the "
+        "paper's mean, at 10⁶):",
+        "",
+        "| task | " + " | ".join(COLUMNS.values()) + " |",
+        "| --- |" + " ---: |" * len(COLUMNS),
+    ]
+    for task, cells in table["tasks"].items():
+        row = [_cell(cells.get(v, {}), v) for v in COLUMNS]
+        lines.append(f"| {task.removesuffix('-v4')} | " + " | ".join(row) + " |")
+    if (figures / "fig1_mujoco.png").exists():
+        lines += ["", f"![Fig. 1 at 10⁵ steps]({rel}/fig1_mujoco.png)"]
+    lines += [
+        "",
+        f"Claims, by `plot.py`'s rules ([claims.md]({rel}/claims.md), "
+        "[docs/claims.md](docs/claims.md)):",
+        "",
+    ]
+    lines += [claim_line(n, claims[f"claim{n}"]) for n in (1, 2, 3)]
+    c = costs()
+    if c.walls:
+        spans = ", ".join(f"{COLUMNS[v]} {lo:.0f}–{hi:.0f} h" for v, (lo, hi) in c.spans().items())
+        n = sum(h is not None for h in c.projected.values())
+        lines += [
+            "",
+            f"Time taken: {len(c.walls)} group{'s' * (len(c.walls) != 1)}, "
+            f"{sum(c.walls.values()):.0f} h ({c.vm_hours():.0f} h of the 2 cores). At 10⁶ "
+            f"steps a 5-seed group on one core: {spans}; the grid about "
+            f"{c.core_days() / n * 16:.1f} days of the 2 cores (16 × the mean of the {n} "
+            "projected).",
+        ]
+    return "\n".join(lines)
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = sys.argv[1:] if argv is None else argv
-    if args not in ([], ["--write"]):
-        print("usage: summarize.py [--write]", file=sys.stderr)
-        return 2
-    if args:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--write", action="store_true", help="write the block, not print it")
+    parser.add_argument(
+        "--readme",
+        action="store_true",
+        help="the main README's block (from plot.py's figures), not results/grid100k/README.md's",
+    )
+    parser.add_argument("--figures", type=Path, default=FIGURES, help="plot.py's --out")
+    try:
+        args = parser.parse_args(sys.argv[1:] if argv is None else argv)
+    except SystemExit as exc:
+        return int(exc.code or 0)
+    if args.readme:
+        text = readme_block(args.figures.resolve())
+        if args.write:
+            _replace(MAIN_README, MAIN_BEGIN, MAIN_END, text)
+        else:
+            print(text)
+    elif args.write:
         write()
     else:
         print(block())
