@@ -21,9 +21,15 @@
 #   its directory, and start only the groups that end within the session, e.g.
 #   CAMPAIGN_TASKS="Ant-v4" CAMPAIGN_DISTS="beta_omt beta_ad" bash results/grid100k/campaign.sh
 #   (phase 2 then runs those tasks x variants only; each defaults to the whole list).
+# * CAMPAIGN_JOBS=1 runs one group at a time on both cores (the sweep gives each process
+#   cpu_count // jobs threads): on a slow VM a group then ends in about 2/3 of its time.
 # Pause it for a speed measurement: kill -STOP -"$(cat results/grid100k/campaign.pgid)",
 # then kill -CONT -"$(cat results/grid100k/campaign.pgid)".
 set -euo pipefail
+
+# The whole script is one function, read before it runs: editing this file while a campaign
+# runs cannot change what that campaign does next.
+main() {
 here="$(cd "$(dirname "${BASH_SOURCE[0]}")" && pwd)"
 repo="$(cd "$here/../.." && pwd)"
 runs="$here/runs"
@@ -94,3 +100,5 @@ bash run_all.sh --tasks "${BETA_TASKS[@]}" --dists "${BETA_DISTS[@]}" --logdir "
   -- --total-steps 100000 || say "phase 2 exit $?"
 commit_finished
 say "campaign ended"
+}
+main "$@"; exit $?  # one line: bash reads it whole before main runs
