@@ -15,7 +15,7 @@ import pytest
 
 from tests.helpers import ROOT
 
-SCRIPT = Path(os.environ.get("CAMPAIGN_SCRIPT", ROOT / "results" / "grid100k" / "campaign.sh"))
+SCRIPT = ROOT / "results" / "grid100k" / "campaign.sh"
 
 #: Writes one finished seed per variant it is given, and an ignored checkpoint beside it;
 #: records each call's arguments and the commit it ran from.

@@ -57,7 +57,7 @@ def test_rows(tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys) -> None:
         d = _run_dir(tmp_path, "Hopper-v4", "beta_omt", seed, [10000, 15000, 20000])
         _finish(d, seed, 100.0 + seed, "non-finite loss" if seed == 1 else None)
         _run_dir(tmp_path, "Ant-v4", "beta_ad", seed, [10000, 15000])
-    assert summarize.main() == 0
+    assert summarize.main([]) == 0
     rows = {
         tuple(c.strip() for c in line.split("|")[1:3]): line
         for line in capsys.readouterr().out.splitlines()
