@@ -263,3 +263,12 @@ def test_two_thread_group(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> No
     hours = (100 + 0.1 * 990_000) / 3600
     assert f"tanh_normal {hours:.0f}–{hours:.0f} h (Hopper-v4 tanh_normal on 2 threads" in lines
     assert f"{hours * 3 / 48:.1f} days of the 2 cores" in lines
+
+
+def test_readme_cost_without_projection(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """Only SAC-Normal ended: the time taken, and no 10⁶ figure (nothing to project from)."""
+    summarize = _load()
+    monkeypatch.setattr(summarize, "RUNS", tmp_path)
+    _finish(_run_dir(tmp_path, "Ant-v4", "normal", 0, [10000, 15000]), 0, -3000.0)
+    line = summarize._readme_cost(summarize.costs())[-1]
+    assert line == "Time taken: 1 group, 2 h (1 h of the 2 cores)."

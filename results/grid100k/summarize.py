@@ -263,8 +263,12 @@ MAIN_BEGIN = "<!-- grid100k: begin -->"
 MAIN_END = "<!-- grid100k: end -->"
 #: The env steps each variant's runs go to (SAC-Normal settles within 5e3 learning steps).
 HORIZONS = {"normal": 15_000, "beta_omt": 100_000, "beta_ad": 100_000, "tanh_normal": 100_000}
-COLUMNS = {"beta_ad": "Beta-AD", "beta_omt": "Beta-OMT", "tanh_normal": "TanhNormal"}
-COLUMNS["normal"] = "Normal (1.5 × 10⁴)"
+COLUMNS = {
+    "beta_ad": "Beta-AD",
+    "beta_omt": "Beta-OMT",
+    "tanh_normal": "TanhNormal",
+    "normal": "Normal (1.5 × 10⁴)",
+}
 
 
 def _num(x: float) -> str:
@@ -272,7 +276,7 @@ def _num(x: float) -> str:
 
 
 def _cell(cell: dict, variant: str) -> str:
-    """ "mean ± 2 std (the paper's mean)", or what is missing: "not run", "running"."""
+    """A table cell: mean ± 2 std (the paper's mean), or "not run" / "running"."""
     ours, paper = cell.get("ours") or {}, cell.get("paper") or {}
     theirs = f" ({_num(paper['mean'])})" if paper.get("mean") is not None else ""
     if not ours.get("n_seeds"):
@@ -355,19 +359,29 @@ def readme_block(figures: Path = FIGURES) -> str:
         "",
     ]
     lines += [claim_line(n, claims[f"claim{n}"]) for n in (1, 2, 3)]
-    c = costs()
-    if c.walls:
-        spans = ", ".join(f"{COLUMNS[v]} {lo:.0f}–{hi:.0f} h" for v, (lo, hi) in c.spans().items())
-        n = sum(h is not None for h in c.projected.values())
-        lines += [
-            "",
-            f"Time taken: {len(c.walls)} group{'s' * (len(c.walls) != 1)}, "
-            f"{sum(c.walls.values()):.0f} h ({c.vm_hours():.0f} h of the 2 cores). At 10⁶ "
-            f"steps a 5-seed group on one core: {spans}; the grid about "
-            f"{c.core_days() / n * 16:.1f} days of the 2 cores (16 × the mean of the {n} "
-            "projected).",
-        ]
+    lines += _readme_cost(costs())
     return "\n".join(lines)
+
+
+def _readme_cost(c: Costs) -> list[str]:
+    """The block's last line: the time taken and, where groups project, the 10⁶ cost."""
+    if not c.walls:
+        return []
+    line = (
+        f"Time taken: {len(c.walls)} group{'s' * (len(c.walls) != 1)}, "
+        f"{sum(c.walls.values()):.0f} h ({c.vm_hours():.0f} h of the 2 cores)."
+    )
+    n = sum(h is not None for h in c.projected.values())
+    spans = ", ".join(f"{COLUMNS[v]} {lo:.0f}–{hi:.0f} h" for v, (lo, hi) in c.spans().items())
+    if spans:
+        line += f" At 10⁶ steps a 5-seed group on one core: {spans};"
+    if n:
+        line += (
+            f"{' At 10⁶ steps' if not spans else ''} the grid about "
+            f"{c.core_days() / n * 16:.1f} days of the 2 cores (16 × the mean of the {n} "
+            "projected)."
+        )
+    return ["", line]
 
 
 def main(argv: list[str] | None = None) -> int:
