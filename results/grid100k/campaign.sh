@@ -22,7 +22,8 @@
 #   CAMPAIGN_TASKS="Ant-v4" CAMPAIGN_DISTS="beta_omt beta_ad" bash results/grid100k/campaign.sh
 #   (phase 2 then runs those tasks x variants only; each defaults to the whole list).
 # * CAMPAIGN_JOBS=1 runs one group at a time on both cores (the sweep gives each process
-#   cpu_count // jobs threads): on a slow VM a group then ends in about 2/3 of its time.
+#   cpu_count // jobs threads): it ends sooner, by less than a short benchmark's 1.49x
+#   (results/grid100k/README.md, "Which VM can run a group").
 # Pause it for a speed measurement: kill -STOP -"$(cat results/grid100k/campaign.pgid)",
 # then kill -CONT -"$(cat results/grid100k/campaign.pgid)".
 set -euo pipefail
