@@ -272,3 +272,18 @@ def test_readme_cost_without_projection(tmp_path: Path, monkeypatch: pytest.Monk
     _finish(_run_dir(tmp_path, "Ant-v4", "normal", 0, [10000, 15000]), 0, -3000.0)
     line = summarize._readme_cost(summarize.costs())[-1]
     assert line == "Time taken: 1 group, 2 h (1 h of the 2 cores)."
+
+
+def test_runs_option(tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys) -> None:
+    """``--runs`` reads another run root (e.g. a ``git archive`` of the committed files)."""
+    summarize = _load()
+    monkeypatch.setattr(summarize, "RUNS", tmp_path / "in_flight")
+    _run_dir(tmp_path / "in_flight", "Hopper-v4", "beta_omt", 0, [10000, 15000])
+    committed = tmp_path / "committed"
+    _finish(_run_dir(committed, "Hopper-v4", "tanh_normal", 0, [10000, 20000]), 0, 42.0)
+    assert summarize.main(["--runs", str(committed)]) == 0
+    out = capsys.readouterr().out
+    assert "| Hopper-v4 | beta_omt | | | | not started |" in out
+    assert "1/1 finished | 42.0 | 42.0 |" in out
+    with pytest.raises(SystemExit, match="--runs .*none: no such folder"):
+        summarize.main(["--runs", str(tmp_path / "none")])

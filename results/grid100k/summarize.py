@@ -1,9 +1,13 @@
 #!/usr/bin/env python
-"""The per-group facts of the committed grid runs, and what 10⁶ steps would cost.
+"""The per-group facts of the grid runs, and what 10⁶ steps would cost.
 
     python results/grid100k/summarize.py                    # print the groups' block
     python results/grid100k/summarize.py --write            # refresh it in this folder's README
     python results/grid100k/summarize.py --readme [--write] # the main README's block
+
+``--runs DIR`` reads another copy of ``runs/``, e.g. only what is committed while a group is
+in flight: ``git archive HEAD results/grid100k/runs | tar -x -C /tmp/g``, then
+``--runs /tmp/g/results/grid100k/runs`` (and ``plot.py --root`` the same folder).
 
 For each (task, variant) group under ``results/grid100k/runs/``: the commit and CPU kind its
 ``config.json`` records, the wall time of the group (the longest member's, from
@@ -393,10 +397,16 @@ def main(argv: list[str] | None = None) -> int:
         help="the main README's block (from plot.py's figures), not results/grid100k/README.md's",
     )
     parser.add_argument("--figures", type=Path, default=FIGURES, help="plot.py's --out")
+    parser.add_argument("--runs", type=Path, help="the run root (default: runs/ beside this file)")
     try:
         args = parser.parse_args(sys.argv[1:] if argv is None else argv)
     except SystemExit as exc:
         return int(exc.code or 0)
+    if args.runs is not None:
+        if not args.runs.is_dir():
+            raise SystemExit(f"summarize.py: --runs {args.runs}: no such folder")
+        global RUNS  # noqa: PLW0603 - the run root the readers above use, set once here
+        RUNS = args.runs.resolve()
     if args.readme:
         text = readme_block(args.figures.resolve())
         if args.write:
