@@ -7,7 +7,8 @@
 
 ``--runs DIR`` reads another copy of ``runs/``, e.g. only what is committed while a group is
 in flight: ``git archive HEAD results/grid100k/runs | tar -x -C /tmp/g``, then
-``--runs /tmp/g/results/grid100k/runs`` (and ``plot.py --root`` the same folder).
+``--runs /tmp/g/results/grid100k/runs``; ``plot.py`` runs from that copy too (the commands:
+``results/grid100k/README.md``, "The groups").
 
 For each (task, variant) group under ``results/grid100k/runs/``: the commit and CPU kind its
 ``config.json`` records, the wall time of the group (the longest member's, from
