@@ -65,7 +65,7 @@ def test_rows(tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys) -> None:
     done = rows[("Hopper-v4", "beta_omt")]
     assert "abcdef0" in done and "AMD EPYC (AVX2)" in done and "2.00 h" in done
     assert "2/2 diverged/finished" in done and "100.0, 101.0 | 100.5 |" in done
-    assert "seed 1: non-finite loss at 20000" in done
+    assert "seed 1: non-finite loss at 20000" in done and done.endswith("at 20000 |  |")
     running = rows[("Ant-v4", "beta_ad")]
     assert "0/2 running" in running and "15000 so far" in running and "None" not in running
     assert "not started" in rows[("Walker2d-v4", "tanh_normal")]
@@ -109,6 +109,19 @@ def test_diverged_seed_and_cpu_id(tmp_path: Path, monkeypatch: pytest.MonkeyPatc
     assert "| AMD EPYC family 23 model 1 (AVX2) |" in row
     assert "| 10.0, none, 30.0 | 20.0 (steps differ) | 15000/20000 |" in row
     assert "seed 1: non-finite loss at 20000" in row
+
+
+def test_launches(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """A resumed group: its launches (``config.json``) close the row."""
+    summarize = _load()
+    monkeypatch.setattr(summarize, "RUNS", tmp_path)
+    d = _run_dir(tmp_path, "Hopper-v4", "beta_ad", 0, [10000, 15000, 20000])
+    cfg = json.loads((d / "config.json").read_text())
+    launches = [{"time": "2026-12-22T04:24:36"}, {"time": "2026-12-22T06:17:02"}]
+    (d / "config.json").write_text(json.dumps({**cfg, "launches": launches}))
+    _finish(d, 0, 7.0)
+    assert summarize.group_row("Hopper-v4", "beta_ad").endswith("| 7.0 | 20000 |  | 2 |")
+    assert summarize.block().splitlines()[0].endswith("| divergences | launches |")
 
 
 def test_write_replaces_the_block(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:

@@ -13,8 +13,10 @@ in flight: ``git archive HEAD results/grid100k/runs | tar -x -C /tmp/g``, then
 For each (task, variant) group under ``results/grid100k/runs/``: the commit and CPU kind its
 ``config.json`` records, the wall time of the group (the longest member's, from
 ``result.json``), how many runs ended and how, every run's final return with the env step it
-was taken at, and their mean. A group in flight shows "running" and the env step of its last
-evaluation so far; groups not started say so.
+was taken at, their mean, and how many times the group was launched (``config.json``'s
+``launches``: more than one means it was resumed from a checkpoint, and a resume starts new
+episodes, so its later epochs are not the bits of an uninterrupted run). A group in flight
+shows "running" and the env step of its last evaluation so far; groups not started say so.
 
 Below the table: the sum of the ended groups' wall times, and the 10⁶-step projection of each
 group from its own learning-phase rate (the median wall time per env step over its evaluation
@@ -135,8 +137,14 @@ def group_row(task: str, variant: str) -> str | None:
     return (
         f"| {task} | {variant} | {cfg['git_commit'][:7]} | {cpu} | "
         f"{'' if wall is None else f'{wall / 3600:.2f} h'} | {len(ended)}/{len(seeds)} "
-        f"{'/'.join(statuses)} | {', '.join(finals)} | {mean} | {step} | {'; '.join(reasons)} |"
+        f"{'/'.join(statuses)} | {', '.join(finals)} | {mean} | {step} | {'; '.join(reasons)} | "
+        f"{_launches(cfg)} |"
     )
+
+
+def _launches(cfg: dict) -> str:
+    """How many times the group was launched (``config.json``; blank where not recorded)."""
+    return str(len(cfg["launches"])) if cfg.get("launches") else ""
 
 
 def _threads(cfg: dict) -> int:
@@ -233,13 +241,13 @@ def block() -> str:
     """The Markdown block: the groups' table, then the cost lines."""
     lines = [
         "| task | variant | commit | CPU | wall time | ended | final return, seeds 0-4 "
-        "| mean | at env step | divergences |",
-        "| --- | --- | --- | --- | ---: | --- | --- | ---: | ---: | --- |",
+        "| mean | at env step | divergences | launches |",
+        "| --- | --- | --- | --- | ---: | --- | --- | ---: | ---: | --- | ---: |",
     ]
     for variant in VARIANTS:
         for task in TASKS:
             row = group_row(task, variant)
-            lines.append(row if row else f"| {task} | {variant} | | | | not started | | | | |")
+            lines.append(row if row else f"| {task} | {variant} | | | | not started | | | | | |")
     return "\n".join(lines + [""] + cost_lines())
 
 
