@@ -107,6 +107,47 @@ class StepCollector:
         self.last_time = time.time() - t
         self.collect_time += self.last_time
 
+    def replay(self, warmup: int, space: Any) -> bool:
+        """Re-simulate the env through the buffer's transitions, from the env's first reset
+        (an exact resume, ``docs/checkpoints.md#resume``); whether the env now stands where
+        the last stored transition left it.
+
+        The sent actions are the warm-up's uniform draws again for the first ``warmup`` steps
+        (``space``: the action space seeded as at creation) and ``policy.map_action`` of the
+        stored actions after them, as :meth:`step` sent them. Every step's observation,
+        reward and flags must equal the stored ones; the buffer must hold every transition
+        since its first (not wrapped, saving ``obs_next``). On success the buffer's episode
+        bookkeeping is that of the uninterrupted run; on failure the env stands anywhere and
+        must be reset."""
+        buf, n = self.buffer, len(self.buffer)
+        if n == 0 or compat.insertion_index(buf) != n % buf.maxsize:
+            return False
+        if not compat.saves_obs_next(buf) or warmup > n:
+            return False
+        self.obs = self.env.reset()[0]
+        ep_return, ep_len, ep_start = 0.0, 0, 0
+        for i in range(n):
+            if i < warmup:
+                sent = np.array([space.sample()])
+            else:
+                sent = self.policy.map_action(buf.act[i : i + 1].astype(np.float32))
+            obs_next, rew, terminated, truncated, _ = self.env.step(sent, self.ids)
+            done = bool(terminated[0] or truncated[0])
+            same = (
+                np.array_equal(obs_next[0], buf.obs_next[i])
+                and rew[0] == buf.rew[i]
+                and (bool(terminated[0]), done) == (bool(buf.terminated[i]), bool(buf.done[i]))
+            )
+            if not same:
+                return False
+            ep_return, ep_len = ep_return + rew[0], ep_len + 1
+            self.obs = copy(obs_next)
+            if done:
+                self.obs[0] = self.env.reset(env_id=self.ids)[0][0]
+                ep_return, ep_len, ep_start = 0.0, 0, (i + 1) % buf.maxsize
+        compat.set_episode_bookkeeping(buf, ep_return, ep_len, ep_start)
+        return True
+
     def collect_random(self, n_step: int) -> None:
         """``n_step`` uniform-random steps (the warm-up)."""
         for _ in range(n_step):

@@ -132,7 +132,9 @@ class Driver:
         """Run ``run`` diverged: the path stops training it."""
 
     def restored(self, run: Run) -> None:
-        """Run ``run`` goes on from a checkpoint: its buffer is back (before any refill)."""
+        """Run ``run`` goes on from a checkpoint: its buffer is back (before any refill), its
+        episode in flight still open; the path puts its envs where they stood, or cuts that
+        episode (``compat.cut_episode``) and starts new ones."""
 
     def resumed(self) -> None:
         """Every run is restored and its log open: training goes on."""
@@ -302,7 +304,6 @@ def restore_buffer(run: Run, saved: dict[str, Any], keep_buffer: bool) -> bool:
     refill = saved["chunks"] is None or not keep_buffer
     if not refill:
         run.chunks.restore(saved["chunks"], run.buffer)
-        compat.cut_episode(run.buffer)
     compat.set_sampler_state(run.buffer, saved["buffer_rng"])
     return refill
 

@@ -51,13 +51,13 @@ import torch
 from tianshou.data import Batch, ReplayBuffer
 from tianshou.data.stats import InfoStats, TimingStats
 
-from harness import stacking
+from harness import runlog, stacking
 from harness import tianshou_compat as compat
 from harness.batches import gather_batch
 from harness.collect import StepCollector
 from harness.config import Config
 from harness.driver import Driver, Run, launch
-from harness.envs import EnvBundle, make_envs
+from harness.envs import EnvBundle, make_envs, rewind_test_envs, warmup_space
 from harness.policy import (
     FamilySACPolicy,
     NoGradCollector,
@@ -221,7 +221,19 @@ class Engine(Driver):
         self.group.freeze([run.index])
 
     def restored(self, run: Run) -> None:
-        self.members[run.index].train_collector.reset(reset_buffer=False)
+        """Exact resume: member ``run``'s envs re-simulated to the checkpoint (its train env
+        through its buffer, its test envs through the evaluations' resets); where the train
+        env cannot be, its episode in flight is cut and it starts a new one
+        (``docs/checkpoints.md#resume``)."""
+        m = self.members[run.index]
+        rewind_test_envs(m.envs.test, self.cfg.test_episodes, self.epoch + 1)
+        space = warmup_space(run.spaces[0], run.cfg.seed)
+        exact = m.train_collector.replay(self.cfg.start_steps, space)
+        runlog.replayed(run.cfg.seed, len(run.buffer), exact)
+        if not exact:
+            run.state.inexact_resumes += 1
+            compat.cut_episode(run.buffer)
+            m.train_collector.reset(reset_buffer=False)
 
     def start(self) -> None:
         """Every member's uniform-random warm-up, then its initial evaluation."""

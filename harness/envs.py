@@ -7,6 +7,7 @@ never replay training episodes); both are fixed at creation, so one ``--seed`` d
 
 from __future__ import annotations
 
+import copy
 import os
 import warnings
 from collections.abc import Iterator
@@ -15,6 +16,7 @@ from dataclasses import dataclass
 from typing import Any
 
 import gymnasium as gym
+import numpy as np
 
 
 @dataclass
@@ -88,6 +90,33 @@ def seed_action_spaces(envs: Any, seed: int) -> None:
     """Seed the action space(s) Tianshou samples the uniform-random warm-up from."""
     for i, space in enumerate(action_spaces(envs)):
         space.seed(seed + i)
+
+
+def warmup_space(space: Any, seed: int) -> Any:
+    """A copy of a training env's action ``space`` as :func:`seed_action_spaces` left it
+    (one env: ``seed + 0``), whatever ``space`` has drawn since: the warm-up's draws again."""
+    fresh = copy.deepcopy(space)
+    fresh.seed(seed)
+    return fresh
+
+
+def rewind_test_envs(envs: Any, episodes: int, evaluations: int) -> bool:
+    """Reset the test ``envs`` as ``evaluations`` evaluations of ``episodes`` episodes reset
+    them (an exact resume, ``docs/checkpoints.md#resume``); whether that is exact.
+
+    An environment draws from its generator only when reset, and an evaluation resets each
+    env three times when it runs one episode on each: the engine's ``collector.reset``, the
+    reset after the episode ends (Tianshou's ``Collector`` drops an env only once it is done)
+    and the collector's ``reset_env`` after ``collect(n_episode=...)``. With more episodes
+    than envs, which env runs more depends on the policy: nothing is reset."""
+    if episodes != len(envs):
+        return False
+    ids = np.arange(len(envs))
+    for _ in range(evaluations):
+        envs.reset()
+        envs.reset(env_id=ids)
+        envs.reset()
+    return True
 
 
 MUJOCO_LOG = "MUJOCO_LOG.TXT"

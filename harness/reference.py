@@ -134,6 +134,10 @@ class ReferenceRun(Driver):
         return self.algo.policy.state_dict()
 
     def restored(self, run: Run) -> None:
+        """New episodes: Tianshou's trainer resets the test envs once more per launch, so
+        this path does not re-simulate them (``docs/checkpoints.md#resume``)."""
+        run.state.inexact_resumes += 1
+        compat.cut_episode(run.buffer)
         self.train_collector.reset(reset_buffer=False)
 
     def resumed(self) -> None:

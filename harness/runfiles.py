@@ -170,6 +170,7 @@ class RunFiles:
             "test_time_s": round(state.test_time, 3),
             "wall_time_s": round(wall, 3),
             "refill_steps": state.refill_steps,
+            "inexact_resumes": state.inexact_resumes,
             "device": placement.device,
             "threads": placement.threads,
             "env_backend": placement.env_backend,

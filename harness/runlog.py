@@ -130,6 +130,16 @@ def resumed(run_dir: str, counters: Counters) -> None:
     print(f"resumed {run_dir} at env step {counters.env_step} (epoch {counters.epoch})")
 
 
+def replayed(seed: int, steps: int, exact: bool) -> None:
+    if exact:
+        print(f"resume: seed {seed}: envs re-simulated through {steps} env steps (exact)")
+    else:
+        print(
+            f"resume: seed {seed}: envs not re-simulated; the episode in flight is cut and "
+            "new episodes start (later epochs differ from an uninterrupted run's)"
+        )
+
+
 def refilling(n: int) -> None:
     print(
         f"resume: replay buffer not checkpointed; refilling {n} steps with the current "

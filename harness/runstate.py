@@ -85,7 +85,9 @@ class RunState:
 
     ``added``: transitions ever stored in its buffer (warm-up and refills included);
     ``null_checked``: Tianshou's whole-buffer NaN scan was done once; ``last_test``: the last
-    evaluation's mean, std and env step; ``last_stats``: the last update's losses.
+    evaluation's mean, std and env step; ``last_stats``: the last update's losses;
+    ``inexact_resumes``: resumes whose envs started new episodes instead of standing where the
+    checkpoint left them (0: every epoch is the uninterrupted run's).
     """
 
     status: str = "running"
@@ -96,6 +98,7 @@ class RunState:
     train_time: float = 0.0
     test_time: float = 0.0
     refill_steps: int = 0
+    inexact_resumes: int = 0
     last_test: dict[str, Any] = field(default_factory=dict)
     last_stats: dict[str, float | None] | None = None
     best: dict[str, Any] = field(default_factory=fresh_best)
@@ -114,6 +117,7 @@ class RunState:
             "null_checked": self.null_checked,
             "times": {"train": self.train_time, "test": self.test_time},
             "refill_steps": self.refill_steps,
+            "inexact_resumes": self.inexact_resumes,
             "last_test": self.last_test,
             "last_stats": self.last_stats,
             "best": self.best,
@@ -130,6 +134,7 @@ class RunState:
             train_time=saved["times"]["train"],
             test_time=saved["times"]["test"],
             refill_steps=saved["refill_steps"],
+            inexact_resumes=saved.get("inexact_resumes", 0),
             last_test=saved["last_test"],
             last_stats=saved["last_stats"],
             best=saved["best"],

@@ -85,6 +85,14 @@ def cut_episode(buffer: ReplayBuffer) -> None:
     buffer._ep_start_idx = buffer._insertion_idx
 
 
+def set_episode_bookkeeping(
+    buffer: ReplayBuffer, ep_return: float, ep_len: int, start: int
+) -> None:
+    """Set the episode in flight's return and length so far and its first slot (Tianshou
+    keeps them across ``add`` calls; a buffer rebuilt from chunks starts without them)."""
+    buffer._ep_return, buffer._ep_len, buffer._ep_start_idx = ep_return, ep_len, start
+
+
 def episode_bookkeeping(buffer: ReplayBuffer) -> tuple[float, int, int]:
     """The episode in flight: its return and length so far and its first slot."""
     return float(buffer._ep_return), int(buffer._ep_len), int(buffer._ep_start_idx)

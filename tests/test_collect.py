@@ -141,3 +141,62 @@ def test_step_collector_refuses_several_envs() -> None:
     envs = DummyVectorEnv([lambda: gym.make("Pendulum-v1") for _ in range(2)])
     with pytest.raises(ValueError, match="one env"):
         StepCollector(None, envs, ReplayBuffer(10))
+
+
+def lean_run(backend: str, size: int, steps: int) -> tuple[Any, StepCollector, np.ndarray]:
+    """The algorithm, and a step collector after ``WARMUP`` uniform steps and ``steps``
+    float32 policy-space actions (as the engine's sampler gives) into a buffer of ``size``,
+    on a training env of seed 0 whose episodes are cut at 40 steps; and the actions."""
+    cfg = Config(task="Hopper-v4", dist="beta_omt", hidden_sizes=[8], envpool=backend == "envpool")
+    seed_everything(0)
+    envs = make_envs(cfg.task, 0, 1, cfg.envpool)
+    train = short_limit(cfg.task, envs.backend, 0)
+    seed_action_spaces(train, 0)
+    algo = build_algorithm(cfg, envs, torch.device("cpu"))
+    actions = np.random.default_rng(1).uniform(0, 1, size=(steps + 1, 1, 3)).astype(np.float32)
+    collector = StepCollector(algo.policy, train, ReplayBuffer(size))
+    collector.reset()
+    collector.collect_random(WARMUP)
+    for act in actions[:-1]:
+        collector.step(act)
+    return algo, collector, actions[-1]
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_replay_puts_a_fresh_env_where_the_buffer_left_it(backend: str) -> None:
+    """A fresh env of the same seed, replayed through the buffer (the exact resume), stands
+    where the collecting env stands: same next observation and episode bookkeeping, and the
+    next step stores the same transition. A buffer that has wrapped, or one action changed,
+    cannot be replayed."""
+    from harness.envs import action_spaces, warmup_space
+
+    algo, done, last = lean_run(backend, 1000, 400)
+    fresh = short_limit("Hopper-v4", backend, 0)
+    buffer = done.buffer
+    bookkeeping = compat.episode_bookkeeping(buffer)
+    compat.set_episode_bookkeeping(buffer, 0.0, 0, 0)  # as a buffer rebuilt from chunks
+    again = StepCollector(algo.policy, fresh, buffer)
+    space = warmup_space(action_spaces(done.env)[0], 0)  # drawn from since its seeding
+    assert again.replay(WARMUP, space)
+    assert buffer.truncated.any() and buffer.terminated.any()  # both episode ends replayed
+    np.testing.assert_array_equal(again.obs, done.obs)
+    assert compat.episode_bookkeeping(buffer) == bookkeeping
+    twin = ReplayBuffer(1000)
+    twin.update(buffer)
+    compat.set_episode_bookkeeping(twin, *bookkeeping)
+    again.buffer = twin
+    done.step(last)
+    again.step(last)
+    n = WARMUP + 400  # the new transition's slot
+    for key in ("obs", "act", "rew", "obs_next", "terminated", "truncated"):
+        np.testing.assert_array_equal(getattr(twin, key)[n], getattr(buffer, key)[n], err_msg=key)
+    np.testing.assert_array_equal(again.obs, done.obs)
+
+    _, wrapped, _ = lean_run(backend, 500, 400)  # 700 transitions in 500 slots
+    assert not StepCollector(
+        algo.policy, short_limit("Hopper-v4", backend, 0), wrapped.buffer
+    ).replay(WARMUP, warmup_space(space, 0))
+    buffer.act[WARMUP + 10] += 1e-3
+    assert not StepCollector(algo.policy, short_limit("Hopper-v4", backend, 0), buffer).replay(
+        WARMUP, warmup_space(space, 0)
+    )

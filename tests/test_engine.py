@@ -43,8 +43,8 @@ STEPS = [200, 400, 600]
 RESULT_KEYS = {
     "status", "reason", "task", "dist", "ablation", "variant", "seed", "final_return_mean",
     "final_return_std", "final_env_step", "best_return_mean", "best_env_step", "last_step",
-    "steps_per_s", "train_time_s", "test_time_s", "wall_time_s", "refill_steps", "device",
-    "threads", "env_backend", "group",
+    "steps_per_s", "train_time_s", "test_time_s", "wall_time_s", "refill_steps",
+    "inexact_resumes", "device", "threads", "env_backend", "group",
 }  # fmt: skip
 """``result.json``'s keys (finished runs add ``"buffer_kept"``)."""
 
@@ -436,9 +436,12 @@ def test_kill_mid_checkpoint_then_resume_completes_every_member(tmp_path: Path) 
     """SIGKILL (the CLI, ``FAULT_ENV``) halfway through the third group checkpoint (env step
     600 of 1000; rows up to 600 written): a restart without --resume is refused, --resume
     continues both members from env step 400 (not with other seeds or another noise mode),
-    every evaluation appears exactly once and the resume state is deleted."""
-    cfg = config(tmp_path, total_steps=1000, dist="tanh_normal")
-    args = [*CLI_TINY, "--total-steps", "1000", "--dist", "tanh_normal", "--seeds", "0", "1"]
+    every evaluation appears exactly once and the resume state is deleted. The members' envs
+    (gymnasium's here; EnvPool's in ``tests/test_resume.py``) are re-simulated: every row is
+    the uninterrupted group's."""
+    cfg = config(tmp_path, total_steps=1000, dist="tanh_normal", envpool=False)
+    args = [*CLI_TINY, "--total-steps", "1000", "--dist", "tanh_normal", "--no-envpool"]
+    args += ["--seeds", "0", "1"]
     proc = run_group_cli(*args, "--logdir", str(tmp_path), env={FAULT_ENV: "3"})
     assert proc.returncode == -signal.SIGKILL, proc.stderr[-2000:]
     first = run_dir(cfg, 0)
@@ -455,12 +458,18 @@ def test_kill_mid_checkpoint_then_resume_completes_every_member(tmp_path: Path) 
     with pytest.raises(CheckpointError, match="noise"):
         execute(dataclasses.replace(cfg, resume=True, group_noise="shared"), [0, 1])
     assert execute(dataclasses.replace(cfg, resume=True), [0, 1]) == 0
+    whole = dataclasses.replace(cfg, logdir=str(tmp_path / "uninterrupted"))
+    assert execute(whole, [0, 1]) == 0
     for seed in (0, 1):
         d = run_dir(cfg, seed)
         rows = read_progress(d / "progress.csv")
         assert [int(r["env_step"]) for r in rows] == [200, 400, 600, 800, 1000]
+        assert without_time(rows) == without_time(
+            read_progress(run_dir(whole, seed) / "progress.csv")
+        )
         result = json.loads((d / "result.json").read_text())
         assert result["status"] == "finished" and result["last_step"] == 1000
+        assert result["inexact_resumes"] == 0
         assert len(json.loads((d / "config.json").read_text())["launches"]) == 2
         assert not (d / "buffer").exists() and not list(d.glob(".tmp-*"))
     assert not (first / CHECKPOINT).exists()

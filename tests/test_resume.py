@@ -71,8 +71,9 @@ draws), so the kill lands at the same update of every run, whatever the machine'
 def test_sigkill_mid_epoch_then_resume(tmp_path: Path, reference: Path) -> None:
     """SIGKILL in the middle of the fourth epoch (the update of env step 700, see
     :data:`KILL_AT_DRAW`): the rows up to 600 are the reference run's, the checkpoint at 600
-    is whole; a restart without --resume is refused, and --resume continues from env step 600
-    and completes every evaluation exactly once."""
+    is whole; a restart without --resume is refused, and --resume re-simulates the envs to env
+    step 600, continues from there and completes every evaluation exactly once, every row the
+    uninterrupted run's."""
     d = _dir(tmp_path)
     env = {**os.environ, "TF_CPP_MIN_LOG_LEVEL": "3", "KILL_AT_DRAW": str(KILL_AT_DRAW)}
     cmd = [sys.executable, "-c", KILLED_AT_DRAW, *LONG, "--logdir", str(tmp_path)]
@@ -93,8 +94,12 @@ def test_sigkill_mid_epoch_then_resume(tmp_path: Path, reference: Path) -> None:
     resumed = run_cli(*LONG, "--logdir", str(tmp_path), "--resume")
     assert resumed.returncode == 0, resumed.stderr[-3000:]
     assert "resumed" in resumed.stdout and "at env step 600 " in resumed.stdout
+    assert "resume: seed 0: envs re-simulated through 600 env steps (exact)" in resumed.stdout
     rows = _check_complete(d)
     assert without_time(rows[:3]) == without_time(killed_rows)  # nothing rewritten
+    # Exact resume: the epochs after the resume are the uninterrupted run's too.
+    assert without_time(rows) == without_time(read_progress(reference / "progress.csv"))
+    assert json.loads((d / "result.json").read_text())["inexact_resumes"] == 0
     config = json.loads((d / "config.json").read_text())
     assert len(config["launches"]) == 2
 
@@ -111,6 +116,7 @@ def test_kill_during_checkpoint_write_resumes_from_previous(tmp_path: Path) -> N
     resumed = run_cli(*LONG, "--logdir", str(tmp_path), "--resume")
     assert resumed.returncode == 0, resumed.stderr[-3000:]
     assert "resumed" in resumed.stdout and "env step 400" in resumed.stdout
+    assert "envs re-simulated through 400 env steps (exact)" in resumed.stdout
     _check_complete(d)
 
 
@@ -123,8 +129,10 @@ def test_resume_without_buffer_checkpoint_refills(tmp_path: Path) -> None:
     resumed = run_cli(*args, "--resume")
     assert resumed.returncode == 0, resumed.stderr[-3000:]
     assert "refilling" in resumed.stdout
+    assert "resume: seed 0: envs not re-simulated" in resumed.stdout  # no buffer to replay
     _check_complete(d)
-    assert json.loads((d / "result.json").read_text())["refill_steps"] == 200
+    result = json.loads((d / "result.json").read_text())
+    assert result["refill_steps"] == 200 and result["inexact_resumes"] == 1
 
 
 def test_divergence_stops_with_exit_3_and_keeps_checkpoint(tmp_path: Path) -> None:
