@@ -54,9 +54,11 @@ scored episodes (the printed return, eval_<weights>_<seed>.json):
   (EnvPool when the run used it) seeded SEED+1, reset once, acting with the distribution mean
   (TanhNormal: tanh of the Gaussian mean). With the run's seed (the default) and --episodes
   equal to its --test-episodes this is bit for bit what the harness returns for these weights
-  on freshly created test environments. A progress.csv row equals it only when that
-  evaluation was the first on its environments (e.g. the first after a --resume): later
-  evaluations of a launch start from environments advanced by the earlier ones.
+  on freshly created test environments. A later evaluation of a run starts from environments
+  that the earlier ones reset: --rewind K resets them first as K evaluations did
+  (harness.envs.rewind_test_envs; needs --episodes <= 10, one episode per env). So the final
+  weights with K = progress.csv's rows - 1 give its last row bit for bit, and the best
+  weights with K = the best row's index (0 for the first row) give that row.
   --stochastic samples a ~ pi(.|s) instead (torch seeded with SEED) and writes
   eval_<weights>_<seed>_stochastic.json, so it never replaces the deterministic result.
 
@@ -132,6 +134,7 @@ def build_parser() -> argparse.ArgumentParser:
     a("--episodes", type=int, default=10, help="scored episodes (0: only render)")
     a("--seed", type=int, default=None, help="envs get SEED+1, torch SEED (default: run's)")
     a("--stochastic", action="store_true", help="sample from pi instead of its mean")
+    a("--rewind", type=int, default=0, help="reset the test envs as K evaluations did first")
     a("--video", default=None, help="write the rendered episode(s) to this .mp4 or .gif")
     a("--video-episodes", type=int, default=1, help="episodes rendered into --video")
     a("--filmstrip", default=None, help="PNG of evenly spaced frames of the first episode")
@@ -155,6 +158,8 @@ def check_numbers(args: argparse.Namespace) -> None:
     rendering = bool(args.video or args.filmstrip)
     _require(args.episodes >= 0, f"--episodes must be >= 0, got {args.episodes}")
     _require(args.episodes > 0 or rendering, "--episodes 0 needs --video or --filmstrip")
+    _require(args.rewind >= 0, f"--rewind must be >= 0, got {args.rewind}")
+    _require(args.rewind == 0 or args.episodes <= 10, "--rewind needs --episodes <= 10")
     _require(args.video_episodes >= 1, f"--video-episodes must be >= 1, got {args.video_episodes}")
     _require(2 <= args.filmstrip_frames <= 32, "--filmstrip-frames must be in [2, 32]")
     _require(args.max_steps is None or args.max_steps >= 1, "--max-steps must be >= 1")
@@ -324,10 +329,13 @@ def check_weights_config(saved: Any, cfg: Any, path: str) -> None:
 # ----------------------------------------------------------------------------- scored episodes
 
 
-def scored_episodes(algo: Any, cfg: Any, seed: int, episodes: int) -> dict[str, Any]:
+def scored_episodes(
+    algo: Any, cfg: Any, seed: int, episodes: int, rewind: int = 0
+) -> dict[str, Any]:
     """The harness's evaluation: ``evaluation_collector(algo.policy, envs.test)`` reset, then
-    ``collect(n_episode=episodes)``, on freshly built, seeded test envs."""
-    from harness.envs import make_envs
+    ``collect(n_episode=episodes)``, on freshly built, seeded test envs, first reset as
+    ``rewind`` earlier evaluations reset them."""
+    from harness.envs import make_envs, rewind_test_envs
     from harness.policy import evaluation_collector
     from harness.seeding import seed_everything
 
@@ -335,6 +343,7 @@ def scored_episodes(algo: Any, cfg: Any, seed: int, episodes: int) -> dict[str, 
     envs = make_envs(cfg.task, seed, min(episodes, 10), cfg.envpool)
     envs.train.close()
     try:
+        rewind_test_envs(envs.test, episodes, rewind)  # episodes <= 10 when rewind > 0
         collector = evaluation_collector(algo.policy, envs.test)
         collector.reset(reset_stats=False)  # as Tianshou's trainer before each evaluation
         stats = collector.collect(n_episode=episodes)
@@ -348,6 +357,7 @@ def scored_episodes(algo: Any, cfg: Any, seed: int, episodes: int) -> dict[str, 
         "returns": [float(r) for r in stats.returns],
         "lengths": [int(n) for n in stats.lens],
         "test_envs": min(episodes, 10),
+        "rewind": rewind,
         "env_backend": envs.backend,
     }
 
@@ -556,7 +566,8 @@ def evaluate(args: argparse.Namespace) -> int:
     rule = "actions sampled from pi" if args.stochastic else "distribution mean"
     report: dict[str, Any] = {}
     if args.episodes:
-        scored = {**scored_episodes(algo, cfg, seed, args.episodes), "env_seed": seed + 1}
+        scored = scored_episodes(algo, cfg, seed, args.episodes, args.rewind)
+        scored["env_seed"] = seed + 1
         print_scored(plan.run_dir, args.weights, cfg, scored, rule)
         report.update(scored)
     if plan.out.wanted:

@@ -21,6 +21,7 @@ from tests.helpers import ROOT, TINY, read_progress, run_cli
 # TINY trains 600 steps: checkpoint 1 follows the warm-up evaluation (step 200), checkpoints
 # 2 and 3 follow the evaluations at steps 400 and 600 (the last one).
 LAST_CHECKPOINT = "3"
+EARLIER_EVALUATIONS = "2"  # before the last row's: those of steps 200 and 400
 
 
 def run_eval(*args: str, timeout: float = 300) -> subprocess.CompletedProcess:
@@ -32,11 +33,9 @@ def run_eval(*args: str, timeout: float = 300) -> subprocess.CompletedProcess:
 
 @pytest.fixture(scope="module")
 def trained(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """A finished tiny run whose last evaluation was the first on its test environments.
-
-    It is killed while writing its last checkpoint and resumed from the one before: the
-    resumed launch builds fresh test environments (seeded ``seed + 1``) and evaluates once, at
-    the last step, with the weights it then saves as ``policy_final.pt``.
+    """A finished tiny run, killed while writing its last checkpoint and resumed from the one
+    before (its envs re-simulated: its rows are the uninterrupted run's); the resumed launch
+    evaluates once, at the last step, with the weights it then saves as ``policy_final.pt``.
     """
     root = tmp_path_factory.mktemp("evaluate")
     killed = run_cli(*TINY, "--logdir", str(root), env={FAULT_ENV: LAST_CHECKPOINT})
@@ -61,17 +60,17 @@ def _json(path: Path) -> dict:
 
 
 def test_final_evaluation_matches_the_harness(trained: Path) -> None:
-    """evaluate.py returns bit for bit the harness's own last evaluation.
+    """evaluate.py --rewind 2 returns bit for bit the harness's own last evaluation.
 
     Exact because every input is the same: the weights (``policy_final.pt`` is saved after the
     last evaluation, with nothing trained in between), the environments (``make_envs`` with
-    the config's backend, ``min(episodes, 10)`` of them, seeded ``seed + 1``, freshly built and
-    reset once: the resumed launch evaluated only once, see ``trained``), the collector
-    (``NoGradCollector``, reset then ``collect(n_episode=...)`` as Tianshou's trainer does)
-    and the action rule (the distribution mean, which draws no random numbers). The CSV and
-    the JSON store floats as ``repr``, which round-trips.
+    the config's backend, ``min(episodes, 10)`` of them, seeded ``seed + 1``, reset as the two
+    earlier evaluations reset them, in the training launch and in the resumed one's rewind),
+    the collector (``NoGradCollector``, reset then ``collect(n_episode=...)`` as Tianshou's
+    trainer does) and the action rule (the distribution mean, which draws no random numbers).
+    The CSV and the JSON store floats as ``repr``, which round-trips.
     """
-    proc = run_eval(str(trained), "--episodes", "2")
+    proc = run_eval(str(trained), "--episodes", "2", "--rewind", EARLIER_EVALUATIONS)
     assert proc.returncode == 0, proc.stderr[-3000:]
     last = read_progress(trained / "progress.csv")[-1]
     assert int(last["env_step"]) == 600
@@ -81,6 +80,7 @@ def test_final_evaluation_matches_the_harness(trained: Path) -> None:
     assert result["length_mean"] == float(last["test_length_mean"])
     assert (result["seed"], result["env_seed"], result["stochastic"]) == (0, 1, False)
     assert result["trained_env_step"] == 600 and len(result["returns"]) == 2
+    assert result["rewind"] == 2
 
 
 def _gif_frames(path: Path) -> tuple[int, int, tuple[int, int]]:
@@ -217,6 +217,8 @@ def test_weights_that_do_not_fit(
         (["--video-episodes", "0", "--video", "x.gif"], ("--video-episodes must be >= 1",)),
         (["--episodes", "0"], ("--episodes 0 needs --video or --filmstrip",)),
         (["--width", "161", "--video", "x.gif"], ("--width must be even",)),
+        (["--rewind", "-1"], ("--rewind must be >= 0",)),
+        (["--rewind", "1", "--episodes", "11"], ("--rewind needs --episodes <= 10",)),
     ],
 )
 def test_bad_outputs_and_options(
