@@ -112,7 +112,8 @@ def test_diverged_seed_and_cpu_id(tmp_path: Path, monkeypatch: pytest.MonkeyPatc
 
 
 def test_launches(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    """A resumed group: its launches (``config.json``) close the row."""
+    """A resumed group: its launches (``config.json``) close the row, with how exact its
+    resumes were where ``result.json`` counts them."""
     summarize = _load()
     monkeypatch.setattr(summarize, "RUNS", tmp_path)
     d = _run_dir(tmp_path, "Hopper-v4", "beta_ad", 0, [10000, 15000, 20000])
@@ -122,6 +123,10 @@ def test_launches(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     _finish(d, 0, 7.0)
     assert summarize.group_row("Hopper-v4", "beta_ad").endswith("| 7.0 | 20000 |  | 2 |")
     assert summarize.block().splitlines()[0].endswith("| divergences | launches |")
+    for inexact, label in ((0, "2 (exact)"), (1, "2 (1 inexact)")):
+        result = json.loads((d / "result.json").read_text())
+        (d / "result.json").write_text(json.dumps({**result, "inexact_resumes": inexact}))
+        assert summarize.group_row("Hopper-v4", "beta_ad").endswith(f"| {label} |")
 
 
 def test_write_replaces_the_block(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:

@@ -14,8 +14,10 @@ For each (task, variant) group under ``results/grid100k/runs/``: the commit and 
 ``config.json`` records, the wall time of the group (the longest member's, from
 ``result.json``), how many runs ended and how, every run's final return with the env step it
 was taken at, their mean, and how many times the group was launched (``config.json``'s
-``launches``: more than one means it was resumed from a checkpoint, and a resume starts new
-episodes, so its later epochs are not the bits of an uninterrupted run). A group in flight
+``launches``: more than one means it was resumed from a checkpoint; code that records
+``inexact_resumes`` in ``result.json`` adds "(exact)" or how many members' resumes started new
+episodes, whose later epochs are then not the bits of an uninterrupted run; without it, as at
+the grid's pinned commit, every resume started new episodes). A group in flight
 shows "running" and the env step of its last evaluation so far; groups not started say so.
 
 Below the table: the sum of the ended groups' wall times, and the 10⁶-step projection of each
@@ -138,13 +140,18 @@ def group_row(task: str, variant: str) -> str | None:
         f"| {task} | {variant} | {cfg['git_commit'][:7]} | {cpu} | "
         f"{'' if wall is None else f'{wall / 3600:.2f} h'} | {len(ended)}/{len(seeds)} "
         f"{'/'.join(statuses)} | {', '.join(finals)} | {mean} | {step} | {'; '.join(reasons)} | "
-        f"{_launches(cfg)} |"
+        f"{_launches(cfg, ended)} |"
     )
 
 
-def _launches(cfg: dict) -> str:
-    """How many times the group was launched (``config.json``; blank where not recorded)."""
-    return str(len(cfg["launches"])) if cfg.get("launches") else ""
+def _launches(cfg: dict, ended: list[dict]) -> str:
+    """How many times the group was launched (``config.json``; blank where not recorded),
+    and for a resumed group whose ``result.json`` files count inexact resumes, how exact."""
+    n = len(cfg.get("launches") or [])
+    if n < 2 or not ended or any("inexact_resumes" not in r for r in ended):
+        return str(n) if n else ""
+    inexact = sum(1 for r in ended if r["inexact_resumes"])
+    return f"{n} (exact)" if not inexact else f"{n} ({inexact} inexact)"
 
 
 def _threads(cfg: dict) -> int:
