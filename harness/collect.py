@@ -114,9 +114,10 @@ class StepCollector:
 
         The sent actions are the warm-up's uniform draws again for the first ``warmup`` steps
         (``space``: the action space seeded as at creation) and ``policy.map_action`` of the
-        stored actions after them, as :meth:`step` sent them. Every step's observation,
-        reward and flags must equal the stored ones; the buffer must hold every transition
-        since its first (not wrapped, saving ``obs_next``). On success the buffer's episode
+        stored actions after them (float32, as the policy gave them; the buffer holds them as
+        float64), as :meth:`step` sent them. Every step's observations, reward and flags must
+        equal the stored ones, so a buffer that does not begin at the env's first reset fails
+        at its first step; it must save ``obs_next``. On success the buffer's episode
         bookkeeping is that of the uninterrupted run; on failure the env stands anywhere and
         must be reset."""
         buf, n = self.buffer, len(self.buffer)
@@ -134,7 +135,8 @@ class StepCollector:
             obs_next, rew, terminated, truncated, _ = self.env.step(sent, self.ids)
             done = bool(terminated[0] or truncated[0])
             same = (
-                np.array_equal(obs_next[0], buf.obs_next[i])
+                np.array_equal(self.obs[0], buf.obs[i])
+                and np.array_equal(obs_next[0], buf.obs_next[i])
                 and rew[0] == buf.rew[i]
                 and (bool(terminated[0]), done) == (bool(buf.terminated[i]), bool(buf.done[i]))
             )
