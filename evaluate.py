@@ -56,9 +56,12 @@ scored episodes (the printed return, eval_<weights>_<seed>.json):
   equal to its --test-episodes this is bit for bit what the harness returns for these weights
   on freshly created test environments. A later evaluation of a run starts from environments
   that the earlier ones reset: --rewind K resets them first as K evaluations did
-  (harness.envs.rewind_test_envs; needs --episodes <= 10, one episode per env). So the final
-  weights with K = progress.csv's rows - 1 give its last row bit for bit, and the best
-  weights with K = the best row's index (0 for the first row) give that row.
+  (harness.envs.rewind_test_envs; needs --episodes <= 10, one episode per env; written to
+  eval_<weights>_<seed>_rewind<K>.json). So the final weights with K = progress.csv's rows
+  - 1 give its last row bit for bit, and the best weights with K = the best row's index (0
+  for the first row) give that row. A resume on --reference-update, or by code older than
+  result.json's inexact_resumes, started fresh test envs: K then counts the evaluations
+  since that launch.
   --stochastic samples a ~ pi(.|s) instead (torch seeded with SEED) and writes
   eval_<weights>_<seed>_stochastic.json, so it never replaces the deterministic result.
 
@@ -457,9 +460,10 @@ def write_renders(env: Any, r: Rendered, out: Outputs) -> None:
 # ----------------------------------------------------------------------------- report
 
 
-def eval_json_path(run_dir: str, weights: str, seed: int, stochastic: bool) -> str:
-    """``eval_<weights>_<seed>.json`` beside the run (``_stochastic`` for sampled actions)."""
-    suffix = "_stochastic" if stochastic else ""
+def eval_json_path(run_dir: str, weights: str, seed: int, stochastic: bool, rewind: int = 0) -> str:
+    """``eval_<weights>_<seed>.json`` beside the run (``_stochastic`` for sampled actions,
+    ``_rewind<K>`` for rewound test envs)."""
+    suffix = ("_stochastic" if stochastic else "") + (f"_rewind{rewind}" if rewind else "")
     return os.path.join(run_dir, f"eval_{weights}_{seed}{suffix}.json")
 
 
@@ -586,7 +590,9 @@ def write_report(run_dir: str, cfg: Any, data: dict[str, Any], report: dict[str,
     """``eval_<weights>_<seed>[_stochastic].json`` beside the run (atomic)."""
     from harness.io import write_json
 
-    path = eval_json_path(run_dir, report["weights"], report["seed"], report["stochastic"])
+    path = eval_json_path(
+        run_dir, report["weights"], report["seed"], report["stochastic"], report["rewind"]
+    )
     existed = os.path.exists(path)
     full = {
         "run_dir": run_dir,

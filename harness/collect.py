@@ -114,10 +114,11 @@ class StepCollector:
 
         The sent actions are the warm-up's uniform draws again for the first ``warmup`` steps
         (``space``: the action space seeded as at creation) and ``policy.map_action`` of the
-        stored actions after them (float32, as the policy gave them; the buffer holds them as
-        float64), as :meth:`step` sent them. Every step's observations, reward and flags must
-        equal the stored ones, so a buffer that does not begin at the env's first reset fails
-        at its first step; it must save ``obs_next``. On success the buffer's episode
+        stored actions after them (float32, as the policy gave them; the buffer's dtype,
+        that of the first warm-up action, holds them exactly), as :meth:`step` sent them.
+        Every step's observations, reward and flags must equal the stored ones, so a buffer
+        that does not begin at the env's first reset fails at its first step; it must save
+        ``obs_next``. On success the buffer's episode
         bookkeeping is that of the uninterrupted run; on failure the env stands anywhere and
         must be reset."""
         buf, n = self.buffer, len(self.buffer)

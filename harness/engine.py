@@ -226,12 +226,13 @@ class Engine(Driver):
         env cannot be, its episode in flight is cut and it starts a new one
         (``docs/checkpoints.md#resume``)."""
         m = self.members[run.index]
-        rewind_test_envs(m.envs.test, self.cfg.test_episodes, self.epoch + 1)
+        rewound = rewind_test_envs(m.envs.test, self.cfg.test_episodes, self.epoch + 1)
         space = warmup_space(run.spaces[0], run.cfg.seed)
-        exact = m.train_collector.replay(self.cfg.start_steps, space)
-        runlog.replayed(run.cfg.seed, len(run.buffer), exact)
-        if not exact:
+        replayed = m.train_collector.replay(self.cfg.start_steps, space)
+        runlog.replayed(run.cfg.seed, len(run.buffer), replayed, rewound)
+        if not (replayed and rewound):
             run.state.inexact_resumes += 1
+        if not replayed:
             compat.cut_episode(run.buffer)
             m.train_collector.reset(reset_buffer=False)
 

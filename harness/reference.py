@@ -134,8 +134,8 @@ class ReferenceRun(Driver):
         return self.algo.policy.state_dict()
 
     def restored(self, run: Run) -> None:
-        """New episodes: Tianshou's trainer resets the test envs once more per launch, so
-        this path does not re-simulate them (``docs/checkpoints.md#resume``)."""
+        """New episodes: this path does not re-simulate Tianshou's ``Collector`` (an inexact
+        resume, ``docs/checkpoints.md#resume``)."""
         run.state.inexact_resumes += 1
         compat.cut_episode(run.buffer)
         self.train_collector.reset(reset_buffer=False)

@@ -130,14 +130,20 @@ def resumed(run_dir: str, counters: Counters) -> None:
     print(f"resumed {run_dir} at env step {counters.env_step} (epoch {counters.epoch})")
 
 
-def replayed(seed: int, steps: int, exact: bool) -> None:
-    if exact:
+def replayed(seed: int, steps: int, train: bool, test: bool) -> None:
+    """The resume's line per member: whether its train env was re-simulated and its test
+    envs rewound (both: exact)."""
+    if train and test:
         print(f"resume: seed {seed}: envs re-simulated through {steps} env steps (exact)")
-    else:
-        print(
-            f"resume: seed {seed}: envs not re-simulated; the episode in flight is cut and "
-            "new episodes start (later epochs differ from an uninterrupted run's)"
-        )
+        return
+    missing = [
+        *([] if train else ["the train env (the episode in flight is cut)"]),
+        *([] if test else ["the test envs (more episodes than envs)"]),
+    ]
+    print(
+        f"resume: seed {seed}: not re-simulated: {' and '.join(missing)}; later epochs "
+        "differ from an uninterrupted run's"
+    )
 
 
 def refilling(n: int) -> None:

@@ -74,7 +74,8 @@ def test_final_evaluation_matches_the_harness(trained: Path) -> None:
     assert proc.returncode == 0, proc.stderr[-3000:]
     last = read_progress(trained / "progress.csv")[-1]
     assert int(last["env_step"]) == 600
-    result = _json(trained / "eval_final_0.json")
+    assert not (trained / "eval_final_0.json").exists()  # apart from fresh-env results
+    result = _json(trained / f"eval_final_0_rewind{EARLIER_EVALUATIONS}.json")
     assert result["return_mean"] == float(last["test_return_mean"])
     assert result["return_std"] == float(last["test_return_std"])
     assert result["length_mean"] == float(last["test_length_mean"])

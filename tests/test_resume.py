@@ -129,7 +129,7 @@ def test_resume_without_buffer_checkpoint_refills(tmp_path: Path) -> None:
     resumed = run_cli(*args, "--resume")
     assert resumed.returncode == 0, resumed.stderr[-3000:]
     assert "refilling" in resumed.stdout
-    assert "resume: seed 0: envs not re-simulated" in resumed.stdout  # no buffer to replay
+    assert "resume: seed 0: not re-simulated: the train env" in resumed.stdout  # no buffer
     _check_complete(d)
     result = json.loads((d / "result.json").read_text())
     assert result["refill_steps"] == 200 and result["inexact_resumes"] == 1

@@ -140,17 +140,18 @@ def group_row(task: str, variant: str) -> str | None:
         f"| {task} | {variant} | {cfg['git_commit'][:7]} | {cpu} | "
         f"{'' if wall is None else f'{wall / 3600:.2f} h'} | {len(ended)}/{len(seeds)} "
         f"{'/'.join(statuses)} | {', '.join(finals)} | {mean} | {step} | {'; '.join(reasons)} | "
-        f"{_launches(cfg, ended)} |"
+        f"{_launches(cfg, results)} |"
     )
 
 
-def _launches(cfg: dict, ended: list[dict]) -> str:
+def _launches(cfg: dict, results: list[dict | None]) -> str:
     """How many times the group was launched (``config.json``; blank where not recorded),
-    and for a resumed group whose ``result.json`` files count inexact resumes, how exact."""
+    and for a resumed group whose members have all ended with ``result.json`` files that
+    count inexact resumes, how exact."""
     n = len(cfg.get("launches") or [])
-    if n < 2 or not ended or any("inexact_resumes" not in r for r in ended):
+    if n < 2 or not all(r and "inexact_resumes" in r for r in results):
         return str(n) if n else ""
-    inexact = sum(1 for r in ended if r["inexact_resumes"])
+    inexact = sum(1 for r in results if r and r["inexact_resumes"])
     return f"{n} (exact)" if not inexact else f"{n} ({inexact} inexact)"
 
 
