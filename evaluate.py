@@ -56,7 +56,7 @@ scored episodes (the printed return, eval_<weights>_<seed>.json):
   equal to its --test-episodes this is bit for bit what the harness returns for these weights
   on freshly created test environments. A later evaluation of a run starts from environments
   that the earlier ones reset: --rewind K resets them first as K evaluations did
-  (harness.envs.rewind_test_envs; needs --episodes <= 10, one episode per env; written to
+  (harness.envs.rewind_test_envs; needs --episodes 1..10, one episode per env; written to
   eval_<weights>_<seed>_rewind<K>.json). So the final weights with K = progress.csv's rows
   - 1 give its last row bit for bit, and the best weights with K = the best row's index (0
   for the first row) give that row. A resume on --reference-update, or by code older than
@@ -162,7 +162,7 @@ def check_numbers(args: argparse.Namespace) -> None:
     _require(args.episodes >= 0, f"--episodes must be >= 0, got {args.episodes}")
     _require(args.episodes > 0 or rendering, "--episodes 0 needs --video or --filmstrip")
     _require(args.rewind >= 0, f"--rewind must be >= 0, got {args.rewind}")
-    _require(args.rewind == 0 or args.episodes <= 10, "--rewind needs --episodes <= 10")
+    _require(args.rewind == 0 or 1 <= args.episodes <= 10, "--rewind needs --episodes 1..10")
     _require(args.video_episodes >= 1, f"--video-episodes must be >= 1, got {args.video_episodes}")
     _require(2 <= args.filmstrip_frames <= 32, "--filmstrip-frames must be in [2, 32]")
     _require(args.max_steps is None or args.max_steps >= 1, "--max-steps must be >= 1")
@@ -587,7 +587,7 @@ def evaluate(args: argparse.Namespace) -> int:
 
 
 def write_report(run_dir: str, cfg: Any, data: dict[str, Any], report: dict[str, Any]) -> None:
-    """``eval_<weights>_<seed>[_stochastic].json`` beside the run (atomic)."""
+    """``eval_<weights>_<seed>[_stochastic][_rewind<K>].json`` beside the run (atomic)."""
     from harness.io import write_json
 
     path = eval_json_path(

@@ -118,9 +118,8 @@ class StepCollector:
         that of the first warm-up action, holds them exactly), as :meth:`step` sent them.
         Every step's observations, reward and flags must equal the stored ones, so a buffer
         that does not begin at the env's first reset fails at its first step; it must save
-        ``obs_next``. On success the buffer's episode
-        bookkeeping is that of the uninterrupted run; on failure the env stands anywhere and
-        must be reset."""
+        ``obs_next``. On success the buffer's episode bookkeeping is that of the uninterrupted
+        run; on failure the env stands anywhere and must be reset."""
         buf, n = self.buffer, len(self.buffer)
         if n == 0 or compat.insertion_index(buf) != n % buf.maxsize:
             return False

@@ -219,7 +219,8 @@ def test_weights_that_do_not_fit(
         (["--episodes", "0"], ("--episodes 0 needs --video or --filmstrip",)),
         (["--width", "161", "--video", "x.gif"], ("--width must be even",)),
         (["--rewind", "-1"], ("--rewind must be >= 0",)),
-        (["--rewind", "1", "--episodes", "11"], ("--rewind needs --episodes <= 10",)),
+        (["--rewind", "1", "--episodes", "11"], ("--rewind needs --episodes 1..10",)),
+        (["--rewind", "1", "--episodes", "0", "--video", "x.gif"], ("--rewind needs --episodes",)),
     ],
 )
 def test_bad_outputs_and_options(
