@@ -395,7 +395,7 @@ def _readme_cost(c: Costs) -> list[str]:
     n = sum(h is not None for h in c.projected.values())
     spans = ", ".join(f"{COLUMNS[v]} {lo:.0f}–{hi:.0f} h" for v, (lo, hi) in c.spans().items())
     if spans:
-        line += f" At 10⁶ steps a 5-seed group on one core: {spans};"
+        line += f" At 10⁶ steps a 5-seed group on one core (a run: a fifth): {spans};"
     if n:
         line += (
             f"{' At 10⁶ steps' if not spans else ''} the grid about "
