@@ -47,6 +47,7 @@ from pathlib import Path
 from typing import Any, TextIO
 
 import paper_results as paper
+from harness import preflight
 from harness.cli import OneLineParser
 from harness.exits import EXIT_DIVERGED, EXIT_INTERRUPTED, EXIT_OK, EXIT_USAGE
 from harness.io import CHECKPOINT
@@ -264,7 +265,7 @@ def _chunks(items: Sequence[RunSpec], size: int) -> list[list[RunSpec]]:
 
 
 def _processes(
-    specs: Sequence[RunSpec], root: Path, group_size: int
+    specs: Sequence[RunSpec], root: Path, group_size: int, restart: frozenset[RunSpec] = frozenset()
 ) -> tuple[list[RunOutcome], list[tuple[str, list[RunSpec], list[int]]]]:
     """Skipped runs, and the processes to launch as (action, runs, seeds of ``--seeds``).
 
@@ -272,14 +273,14 @@ def _processes(
     ``config.json`` records, in that order, while the group checkpoint is there (its other
     members come along even when outside ``specs``); otherwise its unfinished members start
     again as a group. New runs of one (task, variant) are grouped ``group_size`` at a time
-    (``0``: all), ``1`` being one process per run.
+    (``0``: all), ``1`` being one process per run. The runs of ``restart`` count as new.
     """
     skipped: list[RunOutcome] = []
     procs: list[tuple[str, list[RunSpec], list[int]]] = []
     resumed: set[RunSpec] = set()
     cells: dict[tuple[str, str], list[RunSpec]] = {}
     for spec in specs:
-        state = run_state(spec.run_dir(root))
+        state = "new" if spec in restart else run_state(spec.run_dir(root))
         if state == "done":
             skipped.append(RunOutcome(spec, "skip"))
         elif state == "new":
@@ -309,15 +310,17 @@ def plan(
     threads: int,
     extra: Sequence[str] = (),
     group_size: int = 0,
+    restart: frozenset[RunSpec] = frozenset(),
 ) -> tuple[list[RunOutcome], list[Job]]:
     """Every run's outcome record, and the processes to launch with their commands.
 
     A run whose ``result.json`` exists is skipped (its status is taken from that file); an
-    unfinished one gets ``--resume``; see :func:`_processes` for the grouping.
+    unfinished one gets ``--resume``; a process with a run of ``restart`` (made with other
+    settings, ``--overwrite``) gets ``--overwrite``; see :func:`_processes` for the grouping.
     """
     extra_threads = _threads_in(extra)
     n_threads = extra_threads if extra_threads is not None else threads
-    skipped, procs = _processes(specs, root, group_size)
+    skipped, procs = _processes(specs, root, group_size, restart)
     for run in skipped:
         run.result = read_json(run.spec.run_dir(root) / "result.json")
         if run.result is None:
@@ -335,7 +338,9 @@ def plan(
             log = log.with_name(f"{spec.task}_{spec.variant}_seeds{'-'.join(map(str, seeds))}.log")
         if extra_threads is None:
             cmd += ["--threads", str(threads)]
-        if action == "resume":
+        if any(m in restart for m in members):
+            cmd.append("--overwrite")
+        elif action == "resume":
             cmd.append("--resume")
         cmd += list(extra)
         runs = [RunOutcome(m, action) for m in members]
@@ -626,6 +631,12 @@ def build_parser() -> argparse.ArgumentParser:
         "(default 0: all of them; 1: one process per run)",
     )
     p.add_argument("--dry-run", action="store_true", help="print the commands and exit")
+    p.add_argument(
+        "--overwrite",
+        action="store_true",
+        help="start again (mujoco_sac.py --overwrite) the runs on disk that were made with "
+        "other settings; without it the sweep refuses them and starts nothing",
+    )
     p.add_argument("--train-cmd", default=None, help=f"trainer command (or ${TRAIN_CMD_ENV})")
     p.add_argument("--ray", action="store_true", help="run each run as a Ray task")
     p.add_argument("--ray-address", default=None, help="address of a running Ray cluster")
@@ -674,7 +685,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     precision, extra = _resolve_precision(extra, threads, parser)
     if precision != "fp32":
         specs = [dataclasses.replace(s, precision=precision) for s in specs]
-    runs, jobs = plan(specs, root, train_command(args.train_cmd), threads, extra, args.group_size)
+    base = train_command(args.train_cmd)
+    runs, jobs = plan(specs, root, base, threads, extra, args.group_size)
+    refusal = _preflight(runs, root, extra, args.overwrite)
+    if isinstance(refusal, str):
+        print(refusal, file=sys.stderr, flush=True)
+        return EXIT_USAGE
+    if refusal:
+        runs, jobs = plan(specs, root, base, threads, extra, args.group_size, refusal)
     n_skip = sum(r.action == "skip" for r in runs)
     n_resume = sum(r.action == "resume" for r in runs)
     mode = (
@@ -739,6 +757,45 @@ def main(argv: Sequence[str] | None = None) -> int:
             print(f"  {r.spec.name}: {r.note} (log: {log_of[id(r)]})", file=sys.stderr)
         return 1
     return EXIT_OK
+
+
+def _preflight(
+    runs: Sequence[RunOutcome], root: Path, extra: Sequence[str], overwrite: bool
+) -> str | frozenset[RunSpec]:
+    """:mod:`harness.preflight` before anything starts: the refusal text (a run another
+    process holds; runs made with other settings, unless ``overwrite``), or the runs to start
+    again with ``--overwrite``."""
+    locked = preflight.held([r.spec.run_dir(root) for r in runs])
+    if locked:
+        return f"sweep: error: {locked[0]}" + (
+            f" (and {len(locked) - 1} more runs)" if len(locked) > 1 else ""
+        )
+    on_disk = [
+        preflight.Planned(
+            r.spec.name,
+            r.spec.run_dir(root),
+            [*r.spec.train_args(), "--logdir", str(root), *extra],
+            r.action == "skip",
+        )
+        for r in runs
+        if r.action in ("skip", "resume")
+    ]
+    lines = preflight.conflicts(on_disk)
+    if not lines:
+        return frozenset()
+    names = {line.split(":", 1)[0] for line in lines}
+    if overwrite:
+        return frozenset(r.spec for r in runs if r.spec.name in names)
+    return "\n".join(
+        [
+            f"sweep: error: {len(lines)} runs in {root} were made with other settings "
+            "(a run's settings are fixed once it starts):",
+            *(f"  {line}" for line in lines),
+            "  nothing started: pass --overwrite to start these runs again, choose another "
+            "--logdir, or, where a finished run kept its buffer, continue it to the longer "
+            "horizon with mujoco_sac.py --resume",
+        ]
+    )
 
 
 def _write_summary(runs: Sequence[RunOutcome], jobs: Sequence[Job], root: Path) -> None:

@@ -31,6 +31,8 @@ from harness import tianshou_compat as compat
 from harness.io import CHECKPOINT, atomic_write
 
 BUFFER_DIR = "buffer"
+SNAPSHOT = "snapshot.pt.xz"
+"""The buffer-free compressed checkpoint of :mod:`harness.snapshot`."""
 FORMAT_VERSION = 2
 
 
@@ -128,7 +130,7 @@ def _maybe_die_midway(fh: Any, data: bytes) -> None:
 
 
 def remove_resume_state(run_dir: str) -> None:
-    """Delete what only a resume reads (``checkpoint.pt`` and the buffer chunks) of a finished
+    """Delete what only a resume reads (``checkpoint.pt``, the buffer chunks and the snapshot) of a finished
     run; weights, ``progress.csv``, ``result.json``, ``config.json`` and the events stay."""
     path = os.path.join(run_dir, CHECKPOINT)  # first: a kill in between leaves no dangling
     if os.path.exists(path):  # reference to deleted chunks
@@ -136,6 +138,9 @@ def remove_resume_state(run_dir: str) -> None:
     buffer_dir = os.path.join(run_dir, BUFFER_DIR)
     if os.path.isdir(buffer_dir):
         shutil.rmtree(buffer_dir)
+    snap = os.path.join(run_dir, SNAPSHOT)
+    if os.path.exists(snap):
+        os.unlink(snap)
 
 
 def save(path: str, state: dict[str, Any]) -> None:

@@ -8,6 +8,7 @@ from __future__ import annotations
 import argparse
 import math
 import os
+import sys
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
 from decimal import Decimal, InvalidOperation
@@ -67,6 +68,8 @@ class Config:
     reference_update: bool = False
     fused_adam: bool = True
     keep_buffer: bool = False
+    snapshot_every: int = 0
+    snapshot_precision: str = "fp32"
     precision: str = "fp32"
     group_noise: Noise = DEFAULT_NOISE
 
@@ -213,6 +216,23 @@ def build_parser() -> argparse.ArgumentParser:
         "no fast bf16; auto: bf16 where it pays, else fp32",
     )
     a(
+        "--snapshot-every",
+        type=int,
+        default=d.snapshot_every,
+        metavar="STEPS",
+        help="every STEPS env steps, a compressed checkpoint without the buffer in the first "
+        "run's snapshot.pt.xz (small enough to commit; --resume continues from it where "
+        "checkpoint.pt is gone, refilling the buffers); 0: none",
+    )
+    a(
+        "--snapshot-precision",
+        choices=("fp32", "bf16"),
+        default=d.snapshot_precision,
+        help="fp32: the checkpoint's tensors as they are; bf16: networks, targets (as "
+        "differences from their critics) and Adam's second moment in bfloat16, Adam's first "
+        "moment dropped (about 4x smaller)",
+    )
+    a(
         "--keep-buffer",
         action="store_true",
         help="keep the replay buffer of a finished run (to continue it to more --total-steps)",
@@ -269,6 +289,7 @@ def validate(cfg: Config, members: int = 1) -> Config:
         f"got {cfg.updates_per_step}",
     )
     _require(all(h > 0 for h in cfg.hidden_sizes), "--hidden-sizes must be positive")
+    _require(cfg.snapshot_every >= 0, f"--snapshot-every must be >= 0, got {cfg.snapshot_every}")
     _require(cfg.start_steps >= 0, f"--start-steps must be >= 0, got {cfg.start_steps}")
     cores = os.cpu_count() or 1
     _require(
@@ -397,31 +418,45 @@ class Command:
     seeds: list[int] = field(default_factory=lambda: [0])
 
 
-def parse_command(argv: Sequence[str] | None = None) -> Command:
-    """Parse and validate the command line (``--seed N`` or ``--seeds N ...``; a ``--seed`` run
-    is a group of one) and resolve ``--precision`` on this machine."""
+def parse_settings(argv: Sequence[str]) -> tuple[Config, list[int] | None]:
+    """The settings a command line asks for and its ``--seeds`` (``None`` for ``--seed``),
+    without validating them or probing the machine (``--precision`` as given); bad flags exit
+    2 with one line (:class:`harness.cli.OneLineParser`)."""
     ns = vars(build_parser().parse_args(argv))
     seeds = ns.pop("seeds")
     if seeds is not None:
         _require(ns["seed"] is None, "--seed and --seeds exclude each other")
+        ns["seed"] = seeds[0]
+    elif ns["seed"] is None:
+        ns["seed"] = Config().seed
+    if ns["fused_adam"] is None:  # the engine's default; Tianshou's own Adam for the oracle
+        ns["fused_adam"] = not ns["reference_update"]
+    return Config(**ns), seeds
+
+
+def parse_command(argv: Sequence[str] | None = None) -> Command:
+    """Parse and validate the command line (``--seed N`` or ``--seeds N ...``; a ``--seed`` run
+    is a group of one) and resolve ``--precision`` on this machine."""
+    cfg, group = parse_settings(sys.argv[1:] if argv is None else argv)
+    seeds = [cfg.seed] if group is None else group
+    if group is not None:
         _require(len(set(seeds)) == len(seeds), f"--seeds repeat: {seeds}")
         for seed in seeds:
             _require(0 <= seed <= SEED_MAX, f"--seeds must be in [0, {SEED_MAX}], got {seed}")
-        _require(not ns["reference_update"], "--reference-update trains one --seed, not --seeds")
-    else:
-        seeds = [Config().seed if ns["seed"] is None else ns["seed"]]
-    ns["seed"] = seeds[0]
+        _require(not cfg.reference_update, "--reference-update trains one --seed, not --seeds")
     _require(
-        not (ns["reference_update"] and ns["precision"] != "fp32"),
+        not (cfg.reference_update and cfg.precision != "fp32"),
         "--precision applies to the engine's update, not to --reference-update",
     )
     _require(
-        not (ns["reference_update"] and ns["fused_adam"]),
+        not (cfg.reference_update and cfg.fused_adam),
         "--fused-adam applies to the engine's update, not to --reference-update",
     )
-    if ns["fused_adam"] is None:  # the engine's default; Tianshou's own Adam for the oracle
-        ns["fused_adam"] = not ns["reference_update"]
-    cfg = validate(Config(**ns), members=len(seeds))
+    _require(
+        not (cfg.reference_update and cfg.snapshot_precision != "fp32"),
+        "--snapshot-precision bf16 applies to the engine's networks, not to --reference-update",
+    )
+    cfg = validate(cfg, members=len(seeds))
     cfg.precision = _resolve_precision(cfg)
     return Command(cfg, seeds)
 

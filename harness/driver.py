@@ -33,9 +33,9 @@ from typing import Any
 import torch
 
 from harness import checkpoint as ckpt
-from harness import runfiles, runlog
+from harness import runfiles, runlock, runlog, snapshot
 from harness import tianshou_compat as compat
-from harness.config import Config, resolve_device, resolve_threads
+from harness.config import Config, UsageError, resolve_device, resolve_threads
 from harness.envs import action_spaces, mujoco_log_into
 from harness.exits import EXIT_DIVERGED, EXIT_OK
 from harness.runfiles import RunFiles
@@ -87,6 +87,7 @@ class Driver:
         torch.distributions.Distribution.set_default_validate_args(False)
         self.runs: list[Run] = []
         self.wall_offset = 0.0
+        self.snapshot_step = 0  # env step of the last snapshot (--snapshot-every)
         self.t0 = time.time()
 
     def make_run(self, index: int, cfg: Config, buffer: Any, envs: Any) -> Run:
@@ -228,8 +229,13 @@ class Driver:
 
     # -- checkpoints ----------------------------------------------------------------------
     def save_checkpoint(self) -> None:
-        """Each running run's new buffer chunk, then the one checkpoint (atomic)."""
-        if not self.cfg.checkpoint:
+        """Each running run's new buffer chunk, then the one checkpoint (atomic); at each
+        ``--snapshot-every`` multiple of env steps passed, the snapshot too."""
+        step = self.counters().env_step
+        snap_due = self.cfg.snapshot_every > 0 and (
+            step // self.cfg.snapshot_every > self.snapshot_step // self.cfg.snapshot_every
+        )
+        if not (self.cfg.checkpoint or snap_due):
             return
         state = {
             "engine": self.ENGINE,
@@ -241,7 +247,13 @@ class Driver:
             "members": [run_checkpoint(r, self.cfg.checkpoint_buffer) for r in self.runs],
             "model": self.model_state(),
         }
-        ckpt.save(runfiles.checkpoint_path(self.cfg, self.seeds), state)
+        if self.cfg.checkpoint:
+            ckpt.save(runfiles.checkpoint_path(self.cfg, self.seeds), state)
+        if snap_due:
+            path = runfiles.snapshot_path(self.cfg, self.seeds)
+            size = snapshot.save(path, snapshot.from_checkpoint(state, self.cfg.snapshot_precision))
+            self.snapshot_step = step
+            runlog.snapshot_written(path, step, size)
 
     def resume(self, state: dict[str, Any]) -> None:
         """Everything :meth:`save_checkpoint` kept; buffers the checkpoint did not keep are
@@ -260,13 +272,19 @@ class Driver:
                 refill.append(run)
             self.restored(run)
         set_rng_state(state["rng"])
+        self.snapshot_step = counters.env_step
         if refill:
             n = min(self.cfg.start_steps or self.cfg.batch_size, self.cfg.buffer_size)
             runlog.refilling(n)
             self.refill(refill, n)
             for run in refill:
                 run.state.refill_steps += n
-        runlog.resumed(self.runs[0].files.dir, counters)
+        if "snapshot" in state:  # checkpoint.pt was gone: resumed from the snapshot
+            precision = state["snapshot"]["precision"]
+            for run in refill:
+                entry = {"env_step": counters.env_step, "buffer_size": len(run.buffer)}
+                run.state.snapshot_resumes.append({**entry, "precision": precision})
+        runlog.resumed(self.runs[0].files.dir, counters, "snapshot" in state)
 
 
 def run_checkpoint(run: Run, keep_buffer: bool) -> dict[str, Any]:
@@ -309,12 +327,28 @@ def restore_buffer(run: Run, saved: dict[str, Any], keep_buffer: bool) -> bool:
 
 
 def launch(path: type[Driver], cfg: Config, seeds: Sequence[int]) -> int:
-    """Run (or resume) the runs of ``seeds`` on ``path`` (a :class:`Driver` class); the exit
-    code (0 all finished, 3 any diverged). Bad input raises :class:`harness.config.UsageError`."""
+    """Run (or resume) the runs of ``seeds`` on ``path`` (a :class:`Driver` class), holding
+    every run's lock (:mod:`harness.runlock`) throughout; the exit code (0 all finished, 3 any
+    diverged). Bad input, and a run another process holds, raise
+    :class:`harness.config.UsageError`."""
     seeds = list(seeds)
+    runfiles.check_logdir(cfg)
+    dirs = [c.run_dir for c in runfiles.member_configs(cfg, seeds)]
+    try:
+        held = runlock.acquire(dirs)
+    except runlock.RunLocked as exc:
+        raise UsageError(str(exc)) from None
+    try:
+        return _launch_locked(path, cfg, seeds)
+    finally:
+        runlock.release(held)
+
+
+def _launch_locked(path: type[Driver], cfg: Config, seeds: list[int]) -> int:
     state = runfiles.prepare(cfg, seeds, path.ENGINE)
     if state is False:
-        print(f"{path.describe(cfg, seeds)} already finished; nothing to resume", flush=True)
+        note = runfiles.finished_note(cfg, seeds)
+        print(f"{path.describe(cfg, seeds)} already finished{note}; nothing to resume", flush=True)
         return EXIT_OK
     resume_state = state if isinstance(state, dict) else None
     runfiles.reset_dirs(cfg, seeds, resume_state)

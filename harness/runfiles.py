@@ -14,7 +14,8 @@ Directory rules (:func:`prepare`), for every run of the command:
   ``--total-steps`` with ``--keep-buffer`` (then it continues from the kept checkpoint);
 * a started run (``config.json``) is refused without ``--resume`` or ``--overwrite``;
 * ``--resume`` continues from ``checkpoint.pt`` in the *first* run's directory, which must be
-  of the same seeds, in the same order, of the same task, variant and network.
+  of the same seeds, in the same order, of the same task, variant and network; where it is
+  gone, from ``snapshot.pt.xz`` there (:mod:`harness.snapshot`), refilling the buffers.
 """
 
 from __future__ import annotations
@@ -26,35 +27,36 @@ import shutil
 import subprocess
 import sys
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from importlib import metadata
 from typing import Any
 
 from harness import checkpoint as ckpt
+from harness import settings, snapshot
 from harness.config import Config, UsageError
 from harness.io import CHECKPOINT, check_writable, read_json, write_json
+from harness.runlock import LOCK
 from harness.runstate import Placement, RunState
 
 PACKAGES = ("torch", "tianshou", "gymnasium", "mujoco", "envpool", "numpy", "tensorflow")
 PACKAGES += ("tensorflow-probability",)
 
 
-IDENTITY_KEYS = ("task", "dist", "ablation", "hidden_sizes", "seed", "log_prob_jacobian")
-IDENTITY_KEYS += ("group_noise", "fused_adam")
 HINTS = {"fused_adam": " (resume with --fused-adam or --no-fused-adam, as the run began)"}
 
 
-def check_matches(saved: dict[str, Any], current: dict[str, Any]) -> None:
-    """Refuse to resume a checkpoint made with a different task, dist, network, noise or Adam
-    kernel (a run never changes its arithmetic partway)."""
-    for key in IDENTITY_KEYS:
-        if saved.get(key, current.get(key)) != current.get(key):
-            hint = HINTS.get(key, "")
-            raise ckpt.CheckpointError(
-                f"checkpoint mismatch: {key} is {saved.get(key)!r} in the checkpoint, "
-                f"{current.get(key)!r} now{hint}"
-            )
+def check_matches(saved: dict[str, Any], current: dict[str, Any], can_grow: bool = True) -> None:
+    """Refuse to resume a checkpoint made with other settings (the rule of
+    :mod:`harness.settings`: a run never changes its arithmetic partway; ``--total-steps`` may
+    only grow): one line naming the first setting and both values."""
+    for key, old, new in settings.differences(saved, current, can_grow):
+        hint = HINTS.get(key, "")
+        raise ckpt.CheckpointError(
+            f"checkpoint mismatch: {key} is {old!r} in the checkpoint, {new!r} now{hint}; "
+            "a run's settings are fixed once it starts (start another run with another "
+            "--logdir, or --overwrite this one)"
+        )
 
 
 def remove_partial_writes(run_dir: str) -> None:
@@ -117,13 +119,20 @@ class RunFiles:
 
     def write_config(self, placement: Placement) -> None:
         """``config.json`` (its launches appended): every setting, the group, where the run
-        trains and :func:`provenance`."""
+        trains and :func:`provenance`. A launch that changes a setting (only those
+        :mod:`harness.settings` lets differ reach this point) records it in its entry."""
         path = self.path("config.json")
-        history = read_json(path).get("launches", []) if os.path.exists(path) else []
+        before = read_json(path) if os.path.exists(path) else {}
+        history = before.get("launches", [])
         info = provenance(placement.device, placement.threads)
-        history.append({"command": info.pop("command"), "time": time.strftime("%Y-%m-%dT%H:%M:%S")})
+        launch = {"command": info.pop("command"), "time": time.strftime("%Y-%m-%dT%H:%M:%S")}
+        settings_now = self.cfg.to_dict()
+        changed = {
+            k: v for k, v in settings_now.items() if before and before.get(k, v) != v
+        }  # only what settings.MAY_DIFFER (and a growing --total-steps) lets change
+        history.append({**launch, "changed": changed} if changed else launch)
         data = {
-            **self.cfg.to_dict(),
+            **settings_now,
             "variant": self.cfg.variant,
             "n_epochs": self.cfg.n_epochs,
             **placement.config_fields(),
@@ -171,6 +180,7 @@ class RunFiles:
             "wall_time_s": round(wall, 3),
             "refill_steps": state.refill_steps,
             "inexact_resumes": state.inexact_resumes,
+            "snapshot_resumes": state.snapshot_resumes,
             "device": placement.device,
             "threads": placement.threads,
             "env_backend": placement.env_backend,
@@ -196,14 +206,32 @@ def checkpoint_path(cfg: Config, seeds: Sequence[int]) -> str:
     return os.path.join(member_configs(cfg, seeds[:1])[0].run_dir, CHECKPOINT)
 
 
-def prepare(cfg: Config, seeds: Sequence[int], engine: str) -> dict[str, Any] | None | bool:
-    """Decide fresh start, resume or refusal for the runs of ``seeds`` before anything is
-    written (rules in the module docstring); the checkpoint to resume, ``None`` (fresh start)
-    or ``False`` (every run already done). Refusals raise :class:`UsageError`."""
+def snapshot_path(cfg: Config, seeds: Sequence[int]) -> str:
+    """The snapshot of a command (:mod:`harness.snapshot`): beside its checkpoint."""
+    return os.path.join(member_configs(cfg, seeds[:1])[0].run_dir, snapshot.SNAPSHOT)
+
+
+def check_logdir(cfg: Config) -> None:
+    """:class:`UsageError` unless ``--logdir`` can be written (made if missing)."""
     try:
         check_writable(cfg.logdir)
     except OSError as exc:
         raise UsageError(f"cannot write to --logdir {cfg.logdir!r}: {exc.strerror}") from None
+
+
+def finished_note(cfg: Config, seeds: Sequence[int]) -> str:
+    """`` (other settings on disk: ...)`` where the finished runs of ``seeds`` were made with
+    settings the command does not have, else ``""``."""
+    path = os.path.join(member_configs(cfg, seeds[:1])[0].run_dir, "config.json")
+    saved = read_json(path) if os.path.exists(path) else {}
+    diffs = settings.differences(saved, cfg.to_dict(), can_grow=False)
+    return f" (made with other settings: {settings.describe(diffs)})" if diffs else ""
+
+
+def prepare(cfg: Config, seeds: Sequence[int], engine: str) -> dict[str, Any] | None | bool:
+    """Decide fresh start, resume or refusal for the runs of ``seeds`` before anything is
+    written (rules in the module docstring); the checkpoint to resume, ``None`` (fresh start)
+    or ``False`` (every run already done). Refusals raise :class:`UsageError`."""
     if cfg.overwrite:
         return None
     dirs = [c.run_dir for c in member_configs(cfg, seeds)]
@@ -220,6 +248,9 @@ def prepare(cfg: Config, seeds: Sequence[int], engine: str) -> dict[str, Any] | 
         return _continuation(cfg, seeds, path, engine)
     if os.path.exists(path):
         return _load_matching(path, seeds, cfg, engine)
+    snap = snapshot_path(cfg, seeds)
+    if os.path.exists(snap):  # checkpoint.pt is gone (e.g. a new machine): the snapshot
+        return _load_matching(snap, seeds, cfg, engine, snapshot.load)
     for d in dirs:  # a run of another group (or of this one in another order)
         other = _recorded_group(d)
         if other and other != list(seeds) and os.path.exists(checkpoint_path(cfg, other)):
@@ -244,9 +275,16 @@ def _recorded_group(run_dir: str) -> list[int] | None:
     return group if isinstance(group, list) and all(type(s) is int for s in group) else None
 
 
-def _load_matching(path: str, seeds: Sequence[int], cfg: Config, engine: str) -> dict[str, Any]:
-    """The checkpoint at ``path``, refused unless it is of ``seeds``, ``cfg`` and ``engine``."""
-    state = ckpt.load(path)
+def _load_matching(
+    path: str,
+    seeds: Sequence[int],
+    cfg: Config,
+    engine: str,
+    load: Callable[[str], dict[str, Any]] = ckpt.load,
+) -> dict[str, Any]:
+    """The checkpoint (or snapshot) at ``path``, read by ``load``, refused unless it is of
+    ``seeds``, ``cfg`` and ``engine``."""
+    state = load(path)
     saved = dict(state["config"])
     if "group_noise" not in saved and "noise" in state.get("model", {}):
         saved["group_noise"] = state["model"]["noise"]  # a checkpoint kept it there once
@@ -290,11 +328,23 @@ def reset_dirs(cfg: Config, seeds: Sequence[int], state: dict[str, Any] | None) 
     for c in member_configs(cfg, seeds):
         d = c.run_dir
         if cfg.overwrite and os.path.isdir(d):
-            shutil.rmtree(d)
+            _empty_but_lock(d)
         os.makedirs(d, exist_ok=True)
         remove_partial_writes(d)
         if state is None:
             _remove_stale_outputs(d)
+
+
+def _empty_but_lock(run_dir: str) -> None:
+    """``--overwrite``: everything in ``run_dir`` goes but the lock this process holds."""
+    for name in os.listdir(run_dir):
+        path = os.path.join(run_dir, name)
+        if name == LOCK:
+            continue
+        if os.path.isdir(path) and not os.path.islink(path):
+            shutil.rmtree(path)
+        else:
+            os.unlink(path)
 
 
 def _remove_stale_outputs(run_dir: str) -> None:

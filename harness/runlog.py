@@ -15,6 +15,7 @@ import sys
 from collections.abc import Callable
 from typing import Any
 
+from harness.checkpoint import SNAPSHOT
 from harness.io import ProgressCSV
 from harness.runstate import Counters, RunState
 
@@ -126,8 +127,9 @@ class RunLog:
         )
 
 
-def resumed(run_dir: str, counters: Counters) -> None:
-    print(f"resumed {run_dir} at env step {counters.env_step} (epoch {counters.epoch})")
+def resumed(run_dir: str, counters: Counters, from_snapshot: bool = False) -> None:
+    source = f" from {SNAPSHOT}" if from_snapshot else ""
+    print(f"resumed {run_dir}{source} at env step {counters.env_step} (epoch {counters.epoch})")
 
 
 def replayed(seed: int, steps: int, train: bool, test: bool) -> None:
@@ -152,3 +154,8 @@ def refilling(n: int) -> None:
         "policy (not counted in env_step)",
         flush=True,
     )
+
+
+def snapshot_written(path: str, env_step: int, size: int) -> None:
+    """The line of each ``--snapshot-every`` snapshot."""
+    print(f"snapshot {path} at env step {env_step} ({size / 1e6:.2f} MB)", flush=True)

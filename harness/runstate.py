@@ -87,7 +87,9 @@ class RunState:
     ``null_checked``: Tianshou's whole-buffer NaN scan was done once; ``last_test``: the last
     evaluation's mean, std and env step; ``last_stats``: the last update's losses;
     ``inexact_resumes``: resumes whose envs started new episodes instead of standing where the
-    checkpoint left them (0: every epoch is the uninterrupted run's).
+    checkpoint left them (0: every epoch is the uninterrupted run's); ``snapshot_resumes``: the
+    resumes from a snapshot (:mod:`harness.snapshot`), each with its env step, the buffer's
+    size after the refill and the snapshot's precision.
     """
 
     status: str = "running"
@@ -99,6 +101,7 @@ class RunState:
     test_time: float = 0.0
     refill_steps: int = 0
     inexact_resumes: int = 0
+    snapshot_resumes: list[dict[str, Any]] = field(default_factory=list)
     last_test: dict[str, Any] = field(default_factory=dict)
     last_stats: dict[str, float | None] | None = None
     best: dict[str, Any] = field(default_factory=fresh_best)
@@ -118,6 +121,7 @@ class RunState:
             "times": {"train": self.train_time, "test": self.test_time},
             "refill_steps": self.refill_steps,
             "inexact_resumes": self.inexact_resumes,
+            "snapshot_resumes": self.snapshot_resumes,
             "last_test": self.last_test,
             "last_stats": self.last_stats,
             "best": self.best,
@@ -135,6 +139,7 @@ class RunState:
             test_time=saved["times"]["test"],
             refill_steps=saved["refill_steps"],
             inexact_resumes=saved.get("inexact_resumes", 0),
+            snapshot_resumes=list(saved.get("snapshot_resumes", [])),
             last_test=saved["last_test"],
             last_stats=saved["last_stats"],
             best=saved["best"],

@@ -10,6 +10,7 @@ from pathlib import Path
 import pytest
 
 from harness.io import PROGRESS_COLUMNS
+from harness.runlock import LOCK
 from tests.helpers import TINY, read_progress, run_cli, without_time
 
 VARIANTS = [
@@ -181,13 +182,13 @@ def test_unwritable_logdir(tmp_path: Path) -> None:
 
 def test_finished_run_is_not_overwritten(smoke_root: Path) -> None:
     d = _run_dir(smoke_root, "normal", [])
-    before = {p.name: p.stat().st_mtime_ns for p in d.iterdir()}
+    before = {p.name: p.stat().st_mtime_ns for p in d.iterdir() if p.name != LOCK}
     proc = run_cli(*TINY, "--dist", "normal", "--logdir", str(smoke_root))
     assert proc.returncode == 2 and "already finished" in proc.stderr
-    assert {p.name: p.stat().st_mtime_ns for p in d.iterdir()} == before
+    assert {p.name: p.stat().st_mtime_ns for p in d.iterdir() if p.name != LOCK} == before
     proc = run_cli(*TINY, "--dist", "normal", "--logdir", str(smoke_root), "--resume")
     assert proc.returncode == 0 and "nothing to resume" in proc.stdout
-    assert {p.name: p.stat().st_mtime_ns for p in d.iterdir()} == before
+    assert {p.name: p.stat().st_mtime_ns for p in d.iterdir() if p.name != LOCK} == before
 
 
 def test_help_lists_every_flag() -> None:
