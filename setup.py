@@ -20,7 +20,7 @@ setup(
     long_description=(HERE / "README.md").read_text() if (HERE / "README.md").exists() else "",
     long_description_content_type="text/markdown",
     python_requires=">=3.11,<3.12",
-    packages=["distributions", "harness"],
+    packages=["campaign", "distributions", "harness"],
     py_modules=["mujoco_sac", "evaluate", "plot", "sweep", "paper_results"],
     install_requires=requirements("requirements.txt"),
     extras_require={

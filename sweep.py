@@ -105,6 +105,7 @@ def expand_grid(
     seeds: Sequence[int] | None = None,
     ablation: bool = False,
     ablations: Sequence[str] | None = None,
+    baseline: bool = True,
 ) -> list[RunSpec]:
     """Expand the paper's run grid (Fig. 1 / Table 2, or Fig. 2 with ``ablation``).
 
@@ -112,7 +113,8 @@ def expand_grid(
     tasks, 4 distributions and 5 seeds of the paper, 80 runs). With
     ``ablation``: for each task (default Ant-v4) and dist (default beta_omt)
     the run without ablation plus one run per ablation in ``ablations``
-    (default no_clip, non_concave, softplus), x ``seeds`` (20 runs).
+    (default no_clip, non_concave, softplus), x ``seeds`` (20 runs); without ``baseline``,
+    the ablated runs only (where a longer run of the baseline serves, as in ``results/ant1m``).
 
     Runs are ordered seed-major so that an interrupted sweep has complete
     seeds of every cell first.
@@ -124,7 +126,7 @@ def expand_grid(
         abls = list(paper.ABLATIONS if ablations is None else ablations)
         variants: list[tuple[str, tuple[str, ...]]] = []
         for d in dists:
-            variants.append((d, ()))
+            variants += [(d, ())] if baseline else []
             variants += [(d, (a,)) for a in abls]
     else:
         tasks = list(paper.TASKS if tasks is None else tasks)
@@ -608,6 +610,11 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="ABL",
         help="with --ablation: which ablations besides the baseline (default: all)",
     )
+    p.add_argument(
+        "--no-baseline",
+        action="store_true",
+        help="with --ablation: leave out the run without ablation (its runs exist elsewhere)",
+    )
     p.add_argument("--seeds", nargs="+", type=int, metavar="N", help="seeds (default 0-4)")
     p.add_argument("--logdir", default="experiments", help="output root (default: experiments)")
     p.add_argument(
@@ -667,8 +674,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         parser.error("--group-size must be >= 0")
     if args.seeds and len(set(args.seeds)) != len(args.seeds):
         parser.error(f"--seeds repeat: {' '.join(map(str, args.seeds))}")
-    if args.ablations and not args.ablation:
-        parser.error("--ablations needs --ablation")
+    if (args.ablations or args.no_baseline) and not args.ablation:
+        parser.error("--ablations and --no-baseline need --ablation")
     if args.ray_address and not args.ray:
         args.ray = True
     try:
@@ -681,7 +688,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         parser.error("--threads must be >= 1")
 
     root = Path(args.logdir).resolve()
-    specs = expand_grid(args.tasks, args.dists, args.seeds, args.ablation, args.ablations)
+    specs = expand_grid(
+        args.tasks, args.dists, args.seeds, args.ablation, args.ablations, not args.no_baseline
+    )
     precision, extra = _resolve_precision(extra, threads, parser)
     if precision != "fp32":
         specs = [dataclasses.replace(s, precision=precision) for s in specs]

@@ -130,8 +130,9 @@ def _maybe_die_midway(fh: Any, data: bytes) -> None:
 
 
 def remove_resume_state(run_dir: str) -> None:
-    """Delete what only a resume reads (``checkpoint.pt``, the buffer chunks and the snapshot) of a finished
-    run; weights, ``progress.csv``, ``result.json``, ``config.json`` and the events stay."""
+    """Delete what only a resume reads (``checkpoint.pt``, the buffer chunks and the snapshot)
+    of a finished run; weights, ``progress.csv``, ``result.json``, ``config.json`` and the
+    events stay."""
     path = os.path.join(run_dir, CHECKPOINT)  # first: a kill in between leaves no dangling
     if os.path.exists(path):  # reference to deleted chunks
         os.unlink(path)
