@@ -44,7 +44,7 @@ RESULT_KEYS = {
     "status", "reason", "task", "dist", "ablation", "variant", "seed", "final_return_mean",
     "final_return_std", "final_env_step", "best_return_mean", "best_env_step", "last_step",
     "steps_per_s", "train_time_s", "test_time_s", "wall_time_s", "refill_steps",
-    "inexact_resumes", "device", "threads", "env_backend", "group",
+    "inexact_resumes", "snapshot_resumes", "device", "threads", "env_backend", "group",
 }  # fmt: skip
 """``result.json``'s keys (finished runs add ``"buffer_kept"``)."""
 
@@ -96,7 +96,7 @@ def test_group_writes_ordinary_run_dirs(pair: Config) -> None:
     single-run format that load strictly into the member's policy; resume state deleted."""
     for seed in (0, 1):
         d = run_dir(pair, seed)
-        names = {p.name for p in d.iterdir() if not p.name.startswith("events.out.tfevents")}
+        names = {p.name for p in d.iterdir() if not p.name.startswith(("events.out", ".lock"))}
         assert names == {"config.json", "progress.csv", "result.json"} | {
             "policy_best.pt",
             "policy_final.pt",

@@ -199,7 +199,7 @@ def test_reference_path_resumes_through_the_same_checkpoints(tmp_path: Path) -> 
 def test_finished_run_drops_its_buffer_unless_kept(tmp_path: Path, reference: Path) -> None:
     """A finished run keeps weights, progress, result, config and events only; continuing it
     to more steps is refused with one line. With ``--keep-buffer`` it continues."""
-    names = {p.name for p in reference.iterdir() if not p.name.startswith("events.out")}
+    names = {p.name for p in reference.iterdir() if not p.name.startswith(("events.out", ".lock"))}
     assert names == {"config.json", "progress.csv", "result.json", "policy_best.pt"} | {
         "policy_final.pt"
     }

@@ -37,7 +37,8 @@ p.add_argument("--ablation", nargs="*", default=[])
 p.add_argument("--logdir", default="experiments")
 p.add_argument("--threads", type=int, default=0)
 p.add_argument("--resume", action="store_true")
-p.add_argument("--total-steps", type=int, default=20000)
+p.add_argument("--overwrite", action="store_true")
+p.add_argument("--total-steps", type=int, default=1000000)
 p.add_argument("--epoch-steps", type=int, default=5000)
 p.add_argument("--start-steps", type=int, default=10000)
 args = p.parse_args()
@@ -293,8 +294,10 @@ def test_runs_logs_skip_and_resume(tmp_path: Path, stub_env: dict[str, str]) -> 
     summary = json.loads((exp / "logs" / "sweep_summary.json").read_text())
     assert len(summary) == 4 and {r["status"] for r in summary} == {"finished"}
 
-    # idempotent: a second sweep runs nothing
-    again = run_all([*GRID, "--logdir", str(exp)], stub_env, tmp_path)
+    # idempotent: a second sweep with the same settings runs nothing
+    again = run_all(
+        [*GRID, "--logdir", str(exp), "--", "--total-steps", "20000"], stub_env, tmp_path
+    )
     assert again.returncode == 0
     assert "4 already ended (skipped), 0 to resume, 0 new" in again.stdout
     assert [len(calls(exp / "Hopper-v4" / "beta_omt" / f"seed_{s}")) for s in (0, 1)] == [1, 1]
