@@ -43,6 +43,8 @@ from harness.io import CHECKPOINT
 
 TEXT_FILES = ("config.json", "progress.csv", "result.json")
 POLL_ENV = "CAMPAIGN_POLL_S"
+PACE_MARGIN = 0.1
+"""Share of the snapshot budget allowed ahead of a group's progress (see ``_allowance``)."""
 
 
 class Refused(RuntimeError):
@@ -150,11 +152,12 @@ class Campaign:
             return False
         spent = gitops.history_bytes(self.repo, str(self.m.runs.relative_to(self.repo) / "*"))
         size = snap.stat().st_size
-        if spent + size > self.m.snapshot_budget_mb * 1e6:
+        allowed = self._allowance(group)
+        if spent + size > allowed:
             self.say(
                 f"snapshot of {group.name} not committed: {size / 1e6:.1f} MB would take the "
-                f"snapshots past their {self.m.snapshot_budget_mb:g} MB budget "
-                f"({spent / 1e6:.1f} MB spent)"
+                f"snapshots to {(spent + size) / 1e6:.1f} MB, past the {allowed / 1e6:.1f} MB "
+                f"their {self.m.snapshot_budget_mb:g} MB budget allows at this step"
             )
             rel = str(snap.relative_to(self.repo))
             if gitops.git(self.repo, "ls-files", "--", rel):
@@ -164,6 +167,16 @@ class Campaign:
             return False
         self.say(f"snapshot of {group.name}: {proc.stdout.strip()} ({spent / 1e6:.1f} MB before)")
         return True
+
+    def _allowance(self, group: Group) -> float:
+        """Bytes the snapshots may have cost by now: the budget paced by the group's progress
+        (its share of ``--total-steps`` plus :data:`PACE_MARGIN`), so that it lasts to the
+        end of the horizon rather than running out halfway."""
+        first = self.m.run_dirs(group)[0]
+        config = json.loads((first / "config.json").read_text())
+        step = int(_last_step(first).split()[-1])
+        share = step / max(1, int(config.get("total_steps", 1)))
+        return self.m.snapshot_budget_mb * 1e6 * min(1.0, share + PACE_MARGIN)
 
     # -- running --------------------------------------------------------------------------
     def check(self) -> None:
