@@ -20,13 +20,13 @@ by it.
 from __future__ import annotations
 
 import csv
-import json
 import subprocess
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from harness import runlock
+from harness.io import json_object
 
 RATE_ROWS = 5
 
@@ -48,14 +48,6 @@ class GroupStatus:
         if self.state in ("finished", "diverged") or not self.rate or self.step is None:
             return None
         return max(0, (self.total or 0) - self.step) / self.rate
-
-
-def _json(path: Path) -> dict[str, Any] | None:
-    try:
-        data = json.loads(path.read_text())
-    except (OSError, ValueError):
-        return None
-    return data if isinstance(data, dict) else None
 
 
 def _rows(path: Path) -> list[dict[str, str]]:
@@ -80,10 +72,10 @@ def rate(rows: list[dict[str, str]], start_steps: int) -> float | None:
 
 def group_status(name: str, run_dirs: list[Path]) -> GroupStatus:
     """The standing of the group whose members live in ``run_dirs``."""
-    configs = [_json(d / "config.json") for d in run_dirs]
+    configs = [json_object(d / "config.json") for d in run_dirs]
     if not any(configs):
         return GroupStatus(name, "not started")
-    results = [_json(d / "result.json") for d in run_dirs]
+    results = [json_object(d / "result.json") for d in run_dirs]
     rows = [_rows(d / "progress.csv") for d in run_dirs]
     cfg = next(c for c in configs if c)
     steps = [int(r[-1]["env_step"]) for r in rows if r]

@@ -59,6 +59,17 @@ def read_json(path: str) -> Any:
         return json.load(fh)
 
 
+def json_object(path: str | os.PathLike[str]) -> dict[str, Any] | None:
+    """The JSON object in ``path``; ``None`` where it is missing, unreadable or not an object
+    (the readers of run directories that may be half-written or another tool's)."""
+    try:
+        with open(path) as fh:
+            data = json.load(fh)
+    except (OSError, ValueError):
+        return None
+    return data if isinstance(data, dict) else None
+
+
 def _fmt(value: Any) -> str:
     if value is None:
         return ""

@@ -9,13 +9,12 @@
 
 from __future__ import annotations
 
-import json
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
 
 from harness import runlock, settings
+from harness.io import json_object
 
 
 @dataclass(frozen=True)
@@ -29,23 +28,10 @@ class Planned:
     ended: bool
 
 
-def _config(run_dir: Path) -> dict[str, Any] | None:
-    try:
-        data = json.loads((run_dir / "config.json").read_text())
-    except (OSError, ValueError):
-        return None
-    return data if isinstance(data, dict) else None
-
-
 def _can_continue(run: Planned) -> bool:
-    """An unfinished run can grow its horizon; a finished one only with a kept buffer."""
-    if not run.ended:
-        return True
-    try:
-        result = json.loads((run.run_dir / "result.json").read_text())
-    except (OSError, ValueError):
-        return False
-    return bool(isinstance(result, dict) and result.get("buffer_kept"))
+    """Whether a finished run can grow its horizon: only with a kept buffer."""
+    result = json_object(run.run_dir / "result.json")
+    return bool(result and result.get("buffer_kept"))
 
 
 def conflicts(runs: Sequence[Planned]) -> list[str]:
@@ -56,7 +42,7 @@ def conflicts(runs: Sequence[Planned]) -> list[str]:
 
     lines = []
     for run in runs:
-        saved = _config(run.run_dir)
+        saved = json_object(run.run_dir / "config.json")
         if saved is None:
             continue
         cfg, _ = parse_settings(run.args)
