@@ -55,7 +55,7 @@ def top_level_ops(events: Any) -> int:
 def _started_engine(k: int, dist: str, warmup: int, precision: str, logdir: str) -> Any:
     """An engine of K members as ``mujoco_sac.py --seeds --precision`` builds it, after its
     ``--warmup`` uniform steps each, logging into ``logdir``."""
-    from benchmarks.throughput import Settings, Variant, config_for
+    from benchmarks.variants import Settings, Variant, config_for
     from harness.engine import Engine
 
     variant = Variant(dist, "engine", base=dist, dist=dist, members=k, precision=precision)
@@ -69,7 +69,7 @@ def _group_and_batch(
 ) -> tuple[Any, Any, Any]:
     """A started engine's group (:func:`_started_engine`), one mini-batch per member and the
     temporary log directory."""
-    from benchmarks.throughput import Settings
+    from benchmarks.variants import Settings
     from harness.batches import gather_batch
 
     logdir = tempfile.TemporaryDirectory()
@@ -227,7 +227,7 @@ def step_table(
 
 
 def main(argv: list[str] | None = None) -> int:
-    from benchmarks.throughput import machine_line
+    from benchmarks.variants import machine_line
     from harness.machine import machine_facts
 
     p = argparse.ArgumentParser(prog="profile_update.py", description=__doc__.split("\n")[0])

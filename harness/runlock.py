@@ -156,8 +156,8 @@ def holding(run_dirs: Sequence[str]) -> Iterator[None]:
         release(held)
 
 
-def in_use(run_dir: str) -> str | None:
-    """Who holds ``run_dir``'s lock (the refusal's text), or ``None`` if nobody does. Only
+def held_by(run_dir: str) -> str | None:
+    """Who holds ``run_dir``'s lock (``pid N on host H``), or ``None`` if nobody does. Only
     looks: it creates nothing and holds nothing afterwards."""
     path = os.path.join(run_dir, LOCK)
     try:
@@ -167,11 +167,17 @@ def in_use(run_dir: str) -> str | None:
     try:
         fcntl.flock(fd, fcntl.LOCK_SH | fcntl.LOCK_NB)
     except BlockingIOError:
-        return _message(run_dir, path)
+        return _holder(path)
     except OSError as exc:
         if exc.errno in _NO_FLOCK:
-            return None if _stale(path) else _message(run_dir, path)
+            return None if _stale(path) else _holder(path)
         raise
     finally:
         os.close(fd)
     return None
+
+
+def in_use(run_dir: str) -> str | None:
+    """The refusal's text where another process holds ``run_dir``, else ``None``."""
+    holder = held_by(run_dir)
+    return None if holder is None else _message(run_dir, os.path.join(run_dir, LOCK))

@@ -4,8 +4,9 @@
   or resumes a run made with other settings, ``--resume`` refuses another hyperparameter and
   accepts another ``--threads``;
 * one writer per run directory (:mod:`harness.runlock`): a second process on a run that is
-  training is refused, a ``kill -9`` leaves no stale lock, a group with a member held takes
-  no lock and writes nothing, a second sweep is refused.
+  training is refused (``evaluate.py`` reads only its ``policy_best.pt``, and says so), a
+  ``kill -9`` leaves no stale lock, a group with a member held takes no lock and writes
+  nothing, a second sweep is refused.
 """
 
 from __future__ import annotations
@@ -34,6 +35,12 @@ def _sweep(*args: str, timeout: float = 300) -> subprocess.CompletedProcess:
         text=True,
         timeout=timeout,
     )
+
+
+def _evaluate(run_dir: Path, *args: str) -> subprocess.CompletedProcess:
+    cmd = [sys.executable, str(ROOT / "evaluate.py"), str(run_dir), "--episodes", "1", *args]
+    env = {**os.environ, "TF_CPP_MIN_LOG_LEVEL": "3"}
+    return subprocess.run(cmd, cwd=ROOT, env=env, capture_output=True, text=True, timeout=300)
 
 
 def _run_dir(root: Path, seed: int = 0) -> Path:
@@ -108,6 +115,12 @@ def test_resume_beside_a_training_run_is_refused(tmp_path: Path) -> None:
         assert second.returncode == 2
         assert f"run {_run_dir(root)} is in use by pid {first.pid} on host" in second.stderr
         assert len(second.stderr.strip().splitlines()) == 1
+        _wait_for(_run_dir(root) / "policy_best.pt")
+        final = _evaluate(_run_dir(root), "--weights", "final")
+        assert final.returncode == 2 and "is training (pid" in final.stderr
+        best = _evaluate(_run_dir(root), "--weights", "best")
+        assert best.returncode == 0, best.stderr
+        assert "is training" in best.stdout and "policy_best.pt as it stands now" in best.stdout
     finally:
         first.wait(timeout=300)
     assert first.returncode == 0

@@ -22,11 +22,14 @@ REPO = Path(__file__).resolve().parents[1]
 if str(REPO) not in sys.path:
     sys.path.insert(0, str(REPO))
 
+from harness.sweep.grid import RunSpec, expand_grid  # noqa: E402
+from harness.sweep.plan import TRAIN_CMD_ENV  # noqa: E402
+
 paper = importlib.import_module("paper_results")
 sweep = importlib.import_module("sweep")
 
 STUB = r"""
-import argparse, json, os, sys, time
+import argparse, contextlib, json, os, sys, time
 
 p = argparse.ArgumentParser()
 p.add_argument("--task", required=True)
@@ -68,9 +71,28 @@ for seed in seeds:
         config["group"] = seeds
     with open(os.path.join(run_dir(seed), "config.json"), "w") as fh:
         json.dump(config, fh)
+    with open(os.path.join(run_dir(seed), "cwd.txt"), "w") as fh:
+        fh.write(os.getcwd())
 if args.seeds and behaviour.get("checkpoint"):
     open(os.path.join(run_dir(seeds[0]), "checkpoint.pt"), "w").close()
-time.sleep(float(os.environ.get("STUB_SLEEP", "0")))
+# STUB_MUJOCO: warn into MUJOCO_LOG.TXT of the working directory, as MuJoCo does, before and
+# after the sleep; "moved": inside the trainer's harness.envs.mujoco_log_into, "left": as a
+# process killed before it moved them
+mujoco = os.environ.get("STUB_MUJOCO", "")
+guard = contextlib.nullcontext()
+if mujoco == "moved":
+    sys.path.insert(0, os.environ["STUB_REPO"])
+    from harness.envs import mujoco_log_into
+    guard = mujoco_log_into(run_dir(seeds[0]))
+with guard:
+    for when in ("starts", "ends"):
+        if mujoco:
+            with open("MUJOCO_LOG.TXT", "a") as fh:
+                fh.write(f"WARNING: {keys[0]} {when}\n")
+        if when == "starts":
+            time.sleep(float(os.environ.get("STUB_SLEEP", "0")))
+if any(behaviour.get(k) == "stray" for k in keys):
+    open("stray.txt", "w").close()  # something else in its working directory
 rc = 0
 for seed, key in zip(seeds, keys):
     what = behaviour.get(key, "finish")
@@ -106,7 +128,7 @@ def stub_env(tmp_path: Path) -> dict[str, str]:
     stub = tmp_path / "stub_trainer.py"
     stub.write_text(STUB)
     env = dict(os.environ)
-    env[sweep.TRAIN_CMD_ENV] = shlex.join([sys.executable, str(stub)])
+    env[TRAIN_CMD_ENV] = shlex.join([sys.executable, str(stub)])
     env["PYTHON"] = sys.executable
     env.pop("STUB_BEHAVIOUR", None)
     env.pop("STUB_SLEEP", None)
@@ -143,30 +165,30 @@ def calls(run_dir: Path) -> list[list[str]]:
 
 
 def test_grid_expansion_matches_the_paper() -> None:
-    grid = sweep.expand_grid()
+    grid = expand_grid()
     assert len(grid) == 80 == len(set(grid))
     assert {r.task for r in grid} == set(paper.TASKS)
     assert {r.variant for r in grid} == set(paper.DISTS)
     assert {r.seed for r in grid} == {0, 1, 2, 3, 4}
-    abl = sweep.expand_grid(ablation=True)
+    abl = expand_grid(ablation=True)
     assert len(abl) == 20 == len(set(abl))
     assert {r.task for r in abl} == {"Ant-v4"}
     assert {r.variant for r in abl} == set(paper.ABLATION_VARIANTS)
-    narrow = sweep.expand_grid(["Hopper-v4"], ["beta_ad", "normal"], [0, 1])
+    narrow = expand_grid(["Hopper-v4"], ["beta_ad", "normal"], [0, 1])
     assert len(narrow) == 4
-    assert len(sweep.expand_grid(ablation=True, ablations=["no_clip"], seeds=[0])) == 2
-    spec = sweep.RunSpec("Ant-v4", "beta_omt", 3, ("softplus",))
+    assert len(expand_grid(ablation=True, ablations=["no_clip"], seeds=[0])) == 2
+    spec = RunSpec("Ant-v4", "beta_omt", 3, ("softplus",))
     root = Path("/x")
     assert spec.run_dir(root) == root / "Ant-v4" / "beta_omt-softplus" / "seed_3"
     assert spec.log_path(root) == root / "logs" / "Ant-v4_beta_omt-softplus_seed3.log"
     assert spec.train_args()[-2:] == ["--ablation", "softplus"]
-    assert sweep.RunSpec("Ant-v4", "beta_omt", 0, ("softplus", "no_clip")).variant == (
+    assert RunSpec("Ant-v4", "beta_omt", 0, ("softplus", "no_clip")).variant == (
         "beta_omt-no_clip-softplus"
     )
 
 
 def test_dry_run_prints_commands(tmp_path: Path, stub_env: dict[str, str]) -> None:
-    stub_env.pop(sweep.TRAIN_CMD_ENV)
+    stub_env.pop(TRAIN_CMD_ENV)
     proc = run_all(["--dry-run", "--logdir", "exp"], stub_env, tmp_path)
     assert proc.returncode == 0, proc.stderr
     cmds = commands(proc.stdout)
@@ -480,12 +502,85 @@ def test_main_in_process(
             "--logdir",
             str(exp),
             "--train-cmd",
-            stub_env[sweep.TRAIN_CMD_ENV],
+            stub_env[TRAIN_CMD_ENV],
         ]
     )
     assert rc == 0
     assert (exp / "Walker2d-v4" / "normal" / "seed_4" / "result.json").exists()
     assert "1 runs: 1 finished" in capsys.readouterr().out
+
+
+# -------------------------------------------------------------------- working directories
+
+
+def _two_cells(exp: Path) -> list[str]:
+    """Two processes at once: Hopper-v4 x beta_ad, beta_omt x seeds 0, 1."""
+    grid = ["--tasks", "Hopper-v4", "--dists", "beta_ad", "beta_omt", "--seeds", "0", "1"]
+    return [*grid, "--jobs", "2", "--logdir", str(exp)]
+
+
+def _warnings(dist: str) -> str:
+    """What the stub of the cell ``dist`` warns into MUJOCO_LOG.TXT."""
+    key = f"Hopper-v4/{dist}/0"
+    return f"WARNING: {key} starts\nWARNING: {key} ends\n"
+
+
+def _ran_apart(exp: Path, dist: str) -> None:
+    """The process of the cell ``dist`` ran in ``logs/{its log's name}/``, now removed, and
+    its first run directory's ``mujoco_log.txt`` holds its own warnings only."""
+    cell = exp / "Hopper-v4" / dist
+    workdir = exp / "logs" / f"Hopper-v4_{dist}_seeds0-1"
+    assert {(cell / f"seed_{s}" / "cwd.txt").read_text() for s in (0, 1)} == {str(workdir)}
+    assert not workdir.exists()
+    assert (cell / "seed_0" / "mujoco_log.txt").read_text() == _warnings(dist)
+    assert not (cell / "seed_1" / "mujoco_log.txt").exists()
+
+
+def test_each_process_has_its_own_working_directory(
+    tmp_path: Path, stub_env: dict[str, str]
+) -> None:
+    """Two processes at once, each warning into MUJOCO_LOG.TXT of its working directory while
+    the other does (with harness.envs.mujoco_log_into, as the trainer): each keeps its own
+    warnings in its run (in one shared directory the first to end would take both, and the
+    other none), and the sweep's own working directory gets no MUJOCO_LOG.TXT."""
+    exp = tmp_path / "exp"
+    env = {**stub_env, "STUB_MUJOCO": "moved", "STUB_REPO": str(REPO), "STUB_SLEEP": "2"}
+    proc = run_all(_two_cells(exp), env, tmp_path)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    for dist in ("beta_ad", "beta_omt"):
+        _ran_apart(exp, dist)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["exp", "stub_trainer.py"]
+
+
+def test_warnings_a_process_left_go_to_its_run(tmp_path: Path, stub_env: dict[str, str]) -> None:
+    """What a process left in its MUJOCO_LOG.TXT (as one killed before it moved them) goes to
+    its first run's mujoco_log.txt, crashed or not; a working directory with anything else in
+    it is kept."""
+    exp = tmp_path / "exp"
+    behaviour = {"Hopper-v4/beta_omt/0": "crash", "Hopper-v4/beta_ad/0": "stray"}
+    env = {**stub_env, "STUB_MUJOCO": "left", "STUB_BEHAVIOUR": json.dumps(behaviour)}
+    proc = run_all(_two_cells(exp), env, tmp_path)
+    assert proc.returncode == 1 and "2 run(s) failed" in proc.stderr, proc.stdout + proc.stderr
+    for dist in ("beta_ad", "beta_omt"):
+        log = exp / "Hopper-v4" / dist / "seed_0" / "mujoco_log.txt"
+        assert log.read_text() == _warnings(dist)
+    assert not (exp / "logs" / "Hopper-v4_beta_omt_seeds0-1").exists()
+    kept = exp / "logs" / "Hopper-v4_beta_ad_seeds0-1"
+    assert sorted(p.name for p in kept.iterdir()) == ["stray.txt"]
+
+
+def test_a_relative_trainer_command_is_anchored(tmp_path: Path, stub_env: dict[str, str]) -> None:
+    """A relative file of ``--train-cmd`` is the sweep's working directory's, though each
+    process runs in its own."""
+    exp = tmp_path / "exp"
+    grid = ["--tasks", "Hopper-v4", "--dists", "normal", "--seeds", "0", "--logdir", str(exp)]
+    grid += ["--train-cmd", f"{shlex.quote(sys.executable)} stub_trainer.py"]
+    proc = run_all([*grid, "--dry-run"], stub_env, tmp_path)
+    (cmd,) = commands(proc.stdout)
+    assert cmd[:2] == [sys.executable, str((tmp_path / "stub_trainer.py").resolve())]
+    proc = run_all(grid, stub_env, tmp_path)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert (exp / "Hopper-v4" / "normal" / "seed_0" / "result.json").exists()
 
 
 # -------------------------------------------------------------------- ray
@@ -496,6 +591,7 @@ def test_ray_local_two_runs(tmp_path: Path, stub_env: dict[str, str]) -> None:
     exp = tmp_path / "exp"
     stub_env["RAY_AUTH_MODE"] = stub_env.get("RAY_AUTH_MODE", "disabled")
     stub_env["STUB_BEHAVIOUR"] = json.dumps({"Hopper-v4/beta_omt/0": "diverge"})
+    stub_env.update(STUB_MUJOCO="moved", STUB_REPO=str(REPO))
     proc = run_all(
         [
             "--ray",
@@ -530,4 +626,6 @@ def test_ray_local_two_runs(tmp_path: Path, stub_env: dict[str, str]) -> None:
     assert omt["status"] == "diverged"
     log = (exp / "logs" / "Hopper-v4_beta_ad_seeds0-1.log").read_text()
     assert "(ray)" in log and "stub trainer Hopper-v4/beta_ad/0 Hopper-v4/beta_ad/1" in log
+    for dist in ("beta_ad", "beta_omt"):
+        _ran_apart(exp, dist)  # each task in its process's own working directory
     assert "4 runs: 1 diverged, 3 finished" in proc.stdout
