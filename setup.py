@@ -20,13 +20,14 @@ setup(
     long_description=(HERE / "README.md").read_text() if (HERE / "README.md").exists() else "",
     long_description_content_type="text/markdown",
     python_requires=">=3.11,<3.12",
-    packages=["campaign", "distributions", "harness"],
+    packages=["analysis", "campaign", "distributions", "harness", "harness.sweep"],
     py_modules=["mujoco_sac", "evaluate", "plot", "sweep", "paper_results"],
     install_requires=requirements("requirements.txt"),
     extras_require={
         "test": requirements("requirements-test.txt"),
         "ray": ["ray==2.60.0"],
         "bench": ["stable-baselines3==2.9.2"],  # the peer of benchmarks/throughput.py
+        "wandb": ["wandb==0.32.0"],  # --logger wandb (harness/tracking.py)
     },
     entry_points={"console_scripts": ["mujoco-sac=mujoco_sac:main"]},
 )

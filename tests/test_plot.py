@@ -1,4 +1,5 @@
-"""Tests of plot.py: Fig. 1/Fig. 2 files, Table 2 numbers, rliable aggregates, robustness.
+"""Tests of plot.py and the analysis package: Fig. 1/Fig. 2 files, Table 2 numbers, rliable
+aggregates, claims, robustness.
 
 All data are synthetic ``progress.csv`` files with known means and stds, written
 to ``tmp_path`` in the output layout of ``mujoco_sac.py``.
@@ -17,12 +18,44 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from analysis.ablation import group_title
+from analysis.aggregates import aggregate_markdown, aggregate_statistics
+from analysis.claims import (
+    BOUNDED_DISTS,
+    CLAIM_RULES,
+    CONTRADICTED,
+    NOT_CHECKED,
+    SUPPORTED,
+    UNDECIDED,
+    claim_alike,
+    claim_competitive,
+    claim_normal_fails,
+    combine_verdicts,
+    seed_scores,
+    verdict_alike,
+    verdict_better,
+    verdict_competitive,
+)
+from analysis.curves import (
+    DEFAULT_DDOF,
+    aggregate_curve,
+    best_variants,
+    final_cell,
+    final_table,
+    smooth,
+    std,
+)
+from analysis.figures import curve_label, draw_panel, figure_note
+from analysis.fmt import fmt_horizon
+from analysis.runs import discover_runs, group_runs
+from analysis.tables import table2_json, table2_latex, table2_markdown
+
 REPO = Path(__file__).resolve().parents[1]
 if str(REPO) not in sys.path:
     sys.path.insert(0, str(REPO))
 
 paper = importlib.import_module("paper_results")
-plot = importlib.import_module("plot")
+plot = importlib.import_module("plot")  # the CLI
 PROGRESS_COLUMNS = importlib.import_module("harness.io").PROGRESS_COLUMNS
 
 HEADER = ",".join(PROGRESS_COLUMNS)
@@ -133,12 +166,12 @@ def args_for(root: Path, **kw: object) -> argparse.Namespace:
 def test_smooth_centred_radius_one_shrinks_at_ends() -> None:
     y = np.array([0.0, 3.0, 6.0, 9.0, 30.0])
     expected = [1.5, 3.0, 6.0, 15.0, 19.5]
-    np.testing.assert_allclose(plot.smooth(y, 1), expected)
-    np.testing.assert_allclose(plot.smooth(y, 0), y)
-    np.testing.assert_allclose(plot.smooth([4.0], 1), [4.0])
-    np.testing.assert_allclose(plot.smooth([2.0, 4.0], 1), [3.0, 3.0])
-    np.testing.assert_allclose(plot.smooth(y, 2), [3.0, 4.5, 9.6, 12.0, 15.0])
-    assert plot.smooth([], 1).size == 0
+    np.testing.assert_allclose(smooth(y, 1), expected)
+    np.testing.assert_allclose(smooth(y, 0), y)
+    np.testing.assert_allclose(smooth([4.0], 1), [4.0])
+    np.testing.assert_allclose(smooth([2.0, 4.0], 1), [3.0, 3.0])
+    np.testing.assert_allclose(smooth(y, 2), [3.0, 4.5, 9.6, 12.0, 15.0])
+    assert smooth([], 1).size == 0
 
 
 # ---------------------------------------------------------------- aggregation
@@ -149,27 +182,27 @@ def test_aggregate_curve_aligns_seeds_and_uses_available_ones(tmp_path: Path) ->
     write_run(root, "Ant-v4", "beta_omt-no_clip", 0, STEPS, [10.0] * 9)
     write_run(root, "Ant-v4", "beta_omt-no_clip", 1, STEPS, [20.0] * 9)
     write_run(root, "Ant-v4", "beta_omt-no_clip", 2, STEPS[:4], [60.0] * 4, "diverged")
-    runs = plot.group_runs(plot.discover_runs(root))["Ant-v4"]["beta_omt-no_clip"]
-    c = plot.aggregate_curve(runs)
+    runs = group_runs(discover_runs(root))["Ant-v4"]["beta_omt-no_clip"]
+    c = aggregate_curve(runs)
     np.testing.assert_array_equal(c.steps, STEPS)
     np.testing.assert_array_equal(c.n, [3] * 4 + [2] * 5)
     np.testing.assert_allclose(c.mean[:4], 30.0)
     np.testing.assert_allclose(c.mean[4:], 15.0)
     np.testing.assert_allclose(c.std[0], np.std([10, 20, 60]))  # default: ddof=0
     np.testing.assert_allclose(c.std[-1], np.std([10, 20]))
-    np.testing.assert_allclose(plot.aggregate_curve(runs, 1).std[0], np.std([10, 20, 60], ddof=1))
+    np.testing.assert_allclose(aggregate_curve(runs, 1).std[0], np.std([10, 20, 60], ddof=1))
     assert c.seed_ends == {2: STEPS[3]}
     assert c.drop_step() == STEPS[4]
-    label = plot.curve_label("beta_omt-no_clip", c)
+    label = curve_label("beta_omt-no_clip", c)
     assert "n=3" in label and "fewer from 30k" in label and "min 2" in label
 
 
 def test_std_ddof_and_single_seed() -> None:
-    assert plot.std([1.0, 3.0], 1) == pytest.approx(math.sqrt(2.0))
-    assert plot.std([1.0, 3.0], 0) == pytest.approx(1.0)
-    assert plot.std([1.0, 3.0]) == pytest.approx(1.0)  # default: the paper's np.std
-    assert math.isnan(plot.std([1.0], 1))
-    assert math.isnan(plot.std([1.0], 0))  # one seed: no spread, either way
+    assert std([1.0, 3.0], 1) == pytest.approx(math.sqrt(2.0))
+    assert std([1.0, 3.0], 0) == pytest.approx(1.0)
+    assert std([1.0, 3.0]) == pytest.approx(1.0)  # default: the paper's np.std
+    assert math.isnan(std([1.0], 1))
+    assert math.isnan(std([1.0], 0))  # one seed: no spread, either way
 
 
 def test_default_std_is_the_papers_population_std(tmp_path: Path) -> None:
@@ -179,7 +212,7 @@ def test_default_std_is_the_papers_population_std(tmp_path: Path) -> None:
     root = tmp_path / "r"
     for seed, off in enumerate(OFFSETS):
         write_run(root, "Ant-v4", "beta_ad", seed, STEPS, [1000.0 + off] * len(STEPS))
-    cell = plot.final_table(plot.group_runs(plot.discover_runs(root)), paper.DISTS)["Ant-v4"]
+    cell = final_table(group_runs(discover_runs(root)), paper.DISTS)["Ant-v4"]
     assert cell["beta_ad"].two_std == pytest.approx(2 * POP_STD)
     assert SAMPLE_STD / POP_STD == pytest.approx(1.118, abs=1e-3)
     for ddof, value, note in (
@@ -198,15 +231,15 @@ def test_default_std_is_the_papers_population_std(tmp_path: Path) -> None:
         assert f"1000 ± {value:.0f}" in (out / "table2.md").read_text()
         assert note in (out / "table2.md").read_text()
         assert note in (out / "table2.tex").read_text()
-    assert "ddof=0" in plot.figure_note(0, 1) and "radius 1" in plot.figure_note(0, 1)
+    assert "ddof=0" in figure_note(0, 1) and "radius 1" in figure_note(0, 1)
 
 
 # --------------------------------------------------------------------- Table 2
 
 
 def test_table2_numbers_bold_and_seed_counts(full_root: Path) -> None:
-    grouped = plot.group_runs(plot.discover_runs(full_root))
-    table = plot.final_table(grouped, paper.DISTS)
+    grouped = group_runs(discover_runs(full_root))
+    table = final_table(grouped, paper.DISTS)
     for task, row in FINAL.items():
         for dist, final in row.items():
             cell = table[task][dist]
@@ -214,9 +247,9 @@ def test_table2_numbers_bold_and_seed_counts(full_root: Path) -> None:
             assert cell.min_step == STEPS[-1]
             assert cell.mean == pytest.approx(final)
             assert cell.two_std == pytest.approx(2 * POP_STD)
-        assert plot.best_variants(table[task]) == {BEST[task]}
+        assert best_variants(table[task]) == {BEST[task]}
 
-    md = plot.table2_markdown(table)
+    md = table2_markdown(table)
     two_std = f"{2 * POP_STD:.0f}"  # 283 (ddof=0; 316 with ddof=1)
     assert two_std == "283"
     lines = {ln.split("|")[1].strip(): ln for ln in md.splitlines() if ln.startswith("| ")}
@@ -236,12 +269,12 @@ def test_table2_numbers_bold_and_seed_counts(full_root: Path) -> None:
     assert "population std (ddof=0" in md
     assert "5456 ± 260" in md and "12198 ± 1054" in md and "-3000 ± 3" in md
 
-    tex = plot.table2_latex(table)
+    tex = table2_latex(table)
     assert r"$\mathbf{5500} \pm \mathbf{283}$" in tex  # Ant-v4, beta_omt ours
     assert r"$\mathbf{5456} \pm \mathbf{260}$" in tex  # Ant-v4, beta_omt paper
     assert r"$5000 \pm 283$ {\scriptsize (5, 50k)}" in tex
 
-    table1 = plot.final_table(grouped, paper.DISTS, ddof=1)
+    table1 = final_table(grouped, paper.DISTS, ddof=1)
     assert table1["Ant-v4"]["beta_ad"].two_std == pytest.approx(2 * SAMPLE_STD)
 
 
@@ -250,22 +283,22 @@ def test_table2_counts_partial_cells(tmp_path: Path) -> None:
     write_run(root, "Hopper-v4", "beta_ad", 0, STEPS, [1.0] * 8 + [100.0])
     write_run(root, "Hopper-v4", "beta_ad", 1, STEPS[:5], [300.0] * 5, status=None)
     with pytest.warns(plot.PlotWarning, match="unfinished"):
-        grouped = plot.group_runs(plot.discover_runs(root))
-    cell = plot.final_table(grouped, paper.DISTS)["Hopper-v4"]["beta_ad"]
+        grouped = group_runs(discover_runs(root))
+    cell = final_table(grouped, paper.DISTS)["Hopper-v4"]["beta_ad"]
     assert (cell.n, cell.min_step, cell.mean) == (2, STEPS[4], 200.0)
     assert cell.statuses == ["finished", "unfinished"]
-    md = plot.table2_markdown({"Hopper-v4": {"beta_ad": cell}})
+    md = table2_markdown({"Hopper-v4": {"beta_ad": cell}})
     assert f"**200 ± {2 * np.std([100, 300]):.0f}** (n=2, 30k)" in md
-    one = plot.final_cell(grouped["Hopper-v4"]["beta_ad"][:1])
-    assert "100 ± -" in plot.table2_markdown({"Hopper-v4": {"beta_ad": one}})
+    one = final_cell(grouped["Hopper-v4"]["beta_ad"][:1])
+    assert "100 ± -" in table2_markdown({"Hopper-v4": {"beta_ad": one}})
 
 
 # ---------------------------------------------------------------- aggregates
 
 
 def test_aggregate_statistics_normalised_and_reproducible(full_root: Path) -> None:
-    table = plot.final_table(plot.group_runs(plot.discover_runs(full_root)), paper.DISTS)
-    agg = plot.aggregate_statistics(table, reps=200, seed=3)
+    table = final_table(group_runs(discover_runs(full_root)), paper.DISTS)
+    agg = aggregate_statistics(table, reps=200, seed=3)
     tn = agg["variants"]["tanh_normal"]
     # tanh_normal finals average to the paper's normaliser on every task
     assert tn["mean"]["point"] == pytest.approx(
@@ -281,10 +314,10 @@ def test_aggregate_statistics_normalised_and_reproducible(full_root: Path) -> No
     assert set(poi) == {"P(beta_ad > tanh_normal)", "P(beta_omt > tanh_normal)"}
     assert 0.0 <= poi["P(beta_ad > tanh_normal)"]["point"] <= 1.0
     state = np.random.get_state()[1].copy()
-    again = plot.aggregate_statistics(table, reps=200, seed=3)
+    again = aggregate_statistics(table, reps=200, seed=3)
     assert again == agg
     np.testing.assert_array_equal(np.random.get_state()[1], state)  # global RNG restored
-    md = plot.aggregate_markdown(agg)
+    md = aggregate_markdown(agg)
     assert "IQM" in md and "SAC-TanhNormal final return" in md
 
 
@@ -293,9 +326,9 @@ def test_aggregate_warns_and_skips_with_too_few_seeds(tmp_path: Path) -> None:
     write_run(root, "Ant-v4", "beta_ad", 0, STEPS, [1.0] * 9)
     write_run(root, "Ant-v4", "tanh_normal", 0, STEPS, [1.0] * 9)
     write_run(root, "Ant-v4", "tanh_normal", 1, STEPS, [2.0] * 9)
-    table = plot.final_table(plot.group_runs(plot.discover_runs(root)), paper.DISTS)
+    table = final_table(group_runs(discover_runs(root)), paper.DISTS)
     with pytest.warns(plot.PlotWarning) as rec:
-        agg = plot.aggregate_statistics(table, reps=50)
+        agg = aggregate_statistics(table, reps=50)
     text = " ".join(str(w.message) for w in rec)
     assert "beta_ad has no paper task" in text and "only 1 task" in text
     assert set(agg["variants"]) == {"tanh_normal"}
@@ -475,10 +508,10 @@ def test_cli_root_not_a_directory_exits_2_with_one_line(tmp_path: Path, kind: st
 
 def test_group_title_names_the_paper_ablation_or_other_variants() -> None:
     ablation = ["beta_omt", "beta_omt-no_clip", "beta_omt-softplus"]
-    assert plot.group_title("Ant-v4", "beta_omt", ablation) == (
+    assert group_title("Ant-v4", "beta_omt", ablation) == (
         "Ablation of SAC-Beta-OMT on Ant-v4 (Fig. 2)"
     )
-    assert plot.group_title("Hopper-v4", "beta_omt", ["beta_omt", "beta_omt-bf16"]) == (
+    assert group_title("Hopper-v4", "beta_omt", ["beta_omt", "beta_omt-bf16"]) == (
         "Variants of SAC-Beta-OMT on Hopper-v4"
     )
 
@@ -497,99 +530,97 @@ LOW = [-10.0, -5.0, 0.0, 5.0, 10.0]
 
 
 def test_claim_rules_on_intervals() -> None:
-    S, C, U = plot.SUPPORTED, plot.CONTRADICTED, plot.UNDECIDED
-    assert [plot.verdict_alike(ci) for ci in [(0.3, 0.7), (0.25, 0.75), (0.5, 0.5)]] == [S] * 3
-    assert [plot.verdict_alike(ci) for ci in [(0.0, 0.49), (0.51, 1.0), (1.0, 1.0)]] == [C] * 3
-    assert [plot.verdict_alike(ci) for ci in [(0.2, 0.7), (0.3, 0.8), (0.0, 1.0)]] == [U] * 3
-    assert [plot.verdict_competitive(ci) for ci in [(0.25, 0.5), (0.6, 1.0)]] == [S] * 2
-    assert [plot.verdict_competitive(ci) for ci in [(0.0, 0.49), (0.3, 0.4)]] == [C] * 2
-    assert plot.verdict_competitive((0.1, 0.9)) == U
-    assert plot.verdict_better((0.51, 1.0)) == S and plot.verdict_better((0.5, 1.0)) == U
-    assert plot.verdict_better((0.0, 0.49)) == C and plot.verdict_better((0.2, 0.8)) == U
-    assert plot.combine_verdicts([S, S]) == S and plot.combine_verdicts([S, U]) == U
-    assert plot.combine_verdicts([S, C, U]) == C and plot.combine_verdicts([]) == plot.NOT_CHECKED
-    assert plot.combine_verdicts([S, plot.NOT_CHECKED]) == S
+    S, C, U = SUPPORTED, CONTRADICTED, UNDECIDED
+    assert [verdict_alike(ci) for ci in [(0.3, 0.7), (0.25, 0.75), (0.5, 0.5)]] == [S] * 3
+    assert [verdict_alike(ci) for ci in [(0.0, 0.49), (0.51, 1.0), (1.0, 1.0)]] == [C] * 3
+    assert [verdict_alike(ci) for ci in [(0.2, 0.7), (0.3, 0.8), (0.0, 1.0)]] == [U] * 3
+    assert [verdict_competitive(ci) for ci in [(0.25, 0.5), (0.6, 1.0)]] == [S] * 2
+    assert [verdict_competitive(ci) for ci in [(0.0, 0.49), (0.3, 0.4)]] == [C] * 2
+    assert verdict_competitive((0.1, 0.9)) == U
+    assert verdict_better((0.51, 1.0)) == S and verdict_better((0.5, 1.0)) == U
+    assert verdict_better((0.0, 0.49)) == C and verdict_better((0.2, 0.8)) == U
+    assert combine_verdicts([S, S]) == S and combine_verdicts([S, U]) == U
+    assert combine_verdicts([S, C, U]) == C and combine_verdicts([]) == NOT_CHECKED
+    assert combine_verdicts([S, NOT_CHECKED]) == S
 
 
 def test_claim1_alike_supported_contradicted_undecided() -> None:
-    r = plot.claim_alike({"Hopper-v4": SAME_X}, {"Hopper-v4": SAME_Y}, REPS)
+    r = claim_alike({"Hopper-v4": SAME_X}, {"Hopper-v4": SAME_Y}, REPS)
     (c,) = r.across
     assert c.point == pytest.approx(0.4875) and 0.25 <= c.ci[0] <= 0.5 <= c.ci[1] <= 0.75
-    assert r.verdict == plot.SUPPORTED and r.task_verdicts == {"Hopper-v4": plot.SUPPORTED}
-    r = plot.claim_alike(
-        {"Ant-v4": HIGH, "Hopper-v4": HIGH}, {"Ant-v4": LOW, "Hopper-v4": LOW}, REPS
-    )
+    assert r.verdict == SUPPORTED and r.task_verdicts == {"Hopper-v4": SUPPORTED}
+    r = claim_alike({"Ant-v4": HIGH, "Hopper-v4": HIGH}, {"Ant-v4": LOW, "Hopper-v4": LOW}, REPS)
     assert r.across[0].point == 1.0 and r.across[0].ci == (1.0, 1.0)
-    assert r.across[0].tasks == ("Ant-v4", "Hopper-v4") and r.verdict == plot.CONTRADICTED
-    r = plot.claim_alike({"Hopper-v4": WIDE_X}, {"Hopper-v4": WIDE_Y}, REPS)
+    assert r.across[0].tasks == ("Ant-v4", "Hopper-v4") and r.verdict == CONTRADICTED
+    r = claim_alike({"Hopper-v4": WIDE_X}, {"Hopper-v4": WIDE_Y}, REPS)
     lo, hi = r.across[0].ci
     assert r.across[0].point == pytest.approx(6 / 9) and lo <= 0.5 <= hi and hi > 0.75
-    assert r.verdict == plot.UNDECIDED
+    assert r.verdict == UNDECIDED
     # a missing variant, or a single seed: not checked, and said so
-    r = plot.claim_alike({"Hopper-v4": HIGH}, {}, REPS)
-    assert r.verdict == plot.NOT_CHECKED and r.skipped
-    r = plot.claim_alike({"Hopper-v4": HIGH}, {"Hopper-v4": [1.0]}, REPS)
-    assert r.verdict == plot.NOT_CHECKED and "beta_omt 1" in r.skipped[0]
+    r = claim_alike({"Hopper-v4": HIGH}, {}, REPS)
+    assert r.verdict == NOT_CHECKED and r.skipped
+    r = claim_alike({"Hopper-v4": HIGH}, {"Hopper-v4": [1.0]}, REPS)
+    assert r.verdict == NOT_CHECKED and "beta_omt 1" in r.skipped[0]
 
 
 def test_claim2_competitive_supported_contradicted_undecided() -> None:
     t = "Walker2d-v4"
-    r = plot.claim_competitive({t: SAME_X}, {t: SAME_Y}, {t: SAME_Y}, REPS)
-    assert [c.verdict for c in r.across] == [plot.SUPPORTED] * 2 and r.verdict == plot.SUPPORTED
-    r = plot.claim_competitive({t: HIGH}, {t: HIGH}, {t: LOW}, REPS)  # Beta far better
-    assert r.verdict == plot.SUPPORTED
+    r = claim_competitive({t: SAME_X}, {t: SAME_Y}, {t: SAME_Y}, REPS)
+    assert [c.verdict for c in r.across] == [SUPPORTED] * 2 and r.verdict == SUPPORTED
+    r = claim_competitive({t: HIGH}, {t: HIGH}, {t: LOW}, REPS)  # Beta far better
+    assert r.verdict == SUPPORTED
     far_below = [x - 1000.0 for x in LOW]
-    r = plot.claim_competitive({t: far_below}, {t: SAME_X}, {t: SAME_Y}, REPS)  # AD clearly worse
-    assert [c.verdict for c in r.across] == [plot.CONTRADICTED, plot.SUPPORTED]
-    assert r.verdict == plot.CONTRADICTED
-    r = plot.claim_competitive({t: WIDE_Y}, {t: WIDE_Y}, {t: WIDE_X}, REPS)
+    r = claim_competitive({t: far_below}, {t: SAME_X}, {t: SAME_Y}, REPS)  # AD clearly worse
+    assert [c.verdict for c in r.across] == [CONTRADICTED, SUPPORTED]
+    assert r.verdict == CONTRADICTED
+    r = claim_competitive({t: WIDE_Y}, {t: WIDE_Y}, {t: WIDE_X}, REPS)
     lo, hi = r.across[0].ci
     assert r.across[0].point == pytest.approx(3 / 9) and lo < 0.25 and hi >= 0.5
-    assert r.verdict == plot.UNDECIDED
-    r = plot.claim_competitive({t: SAME_X}, {}, {t: SAME_Y}, REPS)  # one Beta variant only
+    assert r.verdict == UNDECIDED
+    r = claim_competitive({t: SAME_X}, {}, {t: SAME_Y}, REPS)  # one Beta variant only
     assert [c.key for c in r.across] == ["P(beta_ad > tanh_normal)"]
-    assert r.verdict == plot.SUPPORTED and any("beta_omt" in s for s in r.skipped)
+    assert r.verdict == SUPPORTED and any("beta_omt" in s for s in r.skipped)
 
 
 def test_claim3_normal_fails_supported_contradicted_undecided() -> None:
     tasks = ("Ant-v4", "Hopper-v4")
     high = {t: HIGH for t in tasks}
-    bounded = {v: high for v in plot.BOUNDED_DISTS}
-    r = plot.claim_normal_fails(bounded, {t: LOW for t in tasks}, REPS)
-    assert r.task_verdicts == {t: plot.SUPPORTED for t in tasks} and r.verdict == plot.SUPPORTED
+    bounded = {v: high for v in BOUNDED_DISTS}
+    r = claim_normal_fails(bounded, {t: LOW for t in tasks}, REPS)
+    assert r.task_verdicts == {t: SUPPORTED for t in tasks} and r.verdict == SUPPORTED
     assert sum(len(cs) for cs in r.per_task.values()) == 6 and len(r.across) == 3
     # Normal clearly better than beta_omt on Hopper-v4: contradicted there, and overall
     bounded2 = {**bounded, "beta_omt": {"Ant-v4": HIGH, "Hopper-v4": LOW}}
-    r = plot.claim_normal_fails(bounded2, {"Ant-v4": LOW, "Hopper-v4": HIGH}, REPS)
-    assert r.task_verdicts["Hopper-v4"] == plot.CONTRADICTED and r.verdict == plot.CONTRADICTED
+    r = claim_normal_fails(bounded2, {"Ant-v4": LOW, "Hopper-v4": HIGH}, REPS)
+    assert r.task_verdicts["Hopper-v4"] == CONTRADICTED and r.verdict == CONTRADICTED
     # 3 seeds with a huge spread on Hopper-v4: undecided there, so undecided overall
-    bounded3 = {v: {"Ant-v4": HIGH, "Hopper-v4": WIDE_X} for v in plot.BOUNDED_DISTS}
-    r = plot.claim_normal_fails(bounded3, {"Ant-v4": LOW, "Hopper-v4": WIDE_Y}, REPS)
-    assert r.task_verdicts == {"Ant-v4": plot.SUPPORTED, "Hopper-v4": plot.UNDECIDED}
-    assert r.verdict == plot.UNDECIDED
-    assert plot.claim_normal_fails({}, {"Ant-v4": LOW}, REPS).verdict == plot.NOT_CHECKED
+    bounded3 = {v: {"Ant-v4": HIGH, "Hopper-v4": WIDE_X} for v in BOUNDED_DISTS}
+    r = claim_normal_fails(bounded3, {"Ant-v4": LOW, "Hopper-v4": WIDE_Y}, REPS)
+    assert r.task_verdicts == {"Ant-v4": SUPPORTED, "Hopper-v4": UNDECIDED}
+    assert r.verdict == UNDECIDED
+    assert claim_normal_fails({}, {"Ant-v4": LOW}, REPS).verdict == NOT_CHECKED
 
 
 def test_claim_poi_matches_aggregate_statistics(full_root: Path) -> None:
     """The same rliable P, bootstrap and seed as aggregate.md (P is invariant to the
     per-task normalisation of the aggregates)."""
-    table = plot.final_table(plot.group_runs(plot.discover_runs(full_root)), paper.DISTS)
-    agg = plot.aggregate_statistics(table, REPS, 3, variants=())["probability_of_improvement"]
-    sc = {v: plot.seed_scores(table, v) for v in ("beta_ad", "beta_omt", "tanh_normal")}
-    claim2 = plot.claim_competitive(sc["beta_ad"], sc["beta_omt"], sc["tanh_normal"], REPS, 3)
+    table = final_table(group_runs(discover_runs(full_root)), paper.DISTS)
+    agg = aggregate_statistics(table, REPS, 3, variants=())["probability_of_improvement"]
+    sc = {v: seed_scores(table, v) for v in ("beta_ad", "beta_omt", "tanh_normal")}
+    claim2 = claim_competitive(sc["beta_ad"], sc["beta_omt"], sc["tanh_normal"], REPS, 3)
     for c in claim2.across:
         assert c.point == pytest.approx(agg[c.key]["point"])
         assert list(c.ci) == pytest.approx(agg[c.key]["ci"])
 
 
 def test_horizon_format_and_short_curve_label(tmp_path: Path) -> None:
-    assert [plot.fmt_horizon(s) for s in (15_000, 100_000, 50_000, 10**6)] == [
+    assert [fmt_horizon(s) for s in (15_000, 100_000, 50_000, 10**6)] == [
         "1.5×10⁴",
         "10⁵",
         "5×10⁴",
         "10⁶",
     ]
-    assert plot.fmt_horizon(15_000, latex=True) == r"$1.5\times10^{4}$"
+    assert fmt_horizon(15_000, latex=True) == r"$1.5\times10^{4}$"
     import matplotlib
 
     matplotlib.use("Agg")
@@ -599,24 +630,24 @@ def test_horizon_format_and_short_curve_label(tmp_path: Path) -> None:
     for seed in range(3):
         write_run(root, "Ant-v4", "beta_ad", seed, STEPS, curve_for(5000, seed))
         write_run(root, "Ant-v4", "normal", seed, STEPS[:2], [-3000.0, -2998.0 + seed])
-    grouped = plot.group_runs(plot.discover_runs(root))
+    grouped = group_runs(discover_runs(root))
     fig, ax = plt.subplots()
-    notes = plot.draw_panel(ax, "Ant-v4", grouped["Ant-v4"], paper.DISTS)
+    notes = draw_panel(ax, "Ant-v4", grouped["Ant-v4"], paper.DISTS)
     labels = ax.get_legend_handles_labels()[1]
     lines = {line.get_label(): line.get_ydata() for line in ax.get_lines()}
     plt.close(fig)
     assert labels == ["SAC-Beta-AD (n=3)", "SAC-Normal (n=3; to 1.5×10⁴)"]
     # two evaluations, shorter than the radius-1 window: drawn as measured, not averaged
     np.testing.assert_allclose(lines["SAC-Normal (n=3; to 1.5×10⁴)"], [-3000.0, -2997.0])
-    ad = plot.aggregate_curve(grouped["Ant-v4"]["beta_ad"], plot.DEFAULT_DDOF)
-    np.testing.assert_allclose(lines["SAC-Beta-AD (n=3)"], plot.smooth(ad.mean, 1))
+    ad = aggregate_curve(grouped["Ant-v4"]["beta_ad"], DEFAULT_DDOF)
+    np.testing.assert_allclose(lines["SAC-Beta-AD (n=3)"], smooth(ad.mean, 1))
     assert any("normal: runs to env_step 15000" in n for n in notes)
-    table = plot.final_table(grouped, paper.DISTS)
-    md = plot.table2_markdown(table)
+    table = final_table(grouped, paper.DISTS)
+    md = table2_markdown(table)
     assert "| SAC-Beta-AD (5×10⁴) | SAC-Beta-AD (paper, 10⁶) |" in md
     assert "| SAC-Normal (1.5×10⁴) | SAC-Normal (paper, 10⁶) |" in md
-    assert r"ours ($1.5\times10^{4}$) & paper ($10^{6}$)" in plot.table2_latex(table)
-    assert plot.table2_json(table, 0)["horizons"] == {"beta_ad": 50_000, "normal": 15_000}
+    assert r"ours ($1.5\times10^{4}$) & paper ($10^{6}$)" in table2_latex(table)
+    assert table2_json(table, 0)["horizons"] == {"beta_ad": 50_000, "normal": 15_000}
 
 
 def test_cli_writes_claims_md_with_rules_verdicts_and_horizons(tmp_path: Path) -> None:
@@ -634,11 +665,11 @@ def test_cli_writes_claims_md_with_rules_verdicts_and_horizons(tmp_path: Path) -
     proc = subprocess.run(cmd, check=False, capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stderr
     md = (out / "claims.md").read_text()
-    assert plot.CLAIM_RULES.rstrip("\n") in md and "50 reps, seed 0" in md
+    assert CLAIM_RULES.rstrip("\n") in md and "50 reps, seed 0" in md
     sections = md.split("## Claim ")[1:]
     verdicts = [s.split("**Verdict: ")[1].split("**")[0] for s in sections]
     # AD == OMT with 5 seeds each: CI contains 0.5 but is wide; TanhNormal far better
-    assert verdicts == [plot.UNDECIDED, plot.CONTRADICTED, plot.SUPPORTED]
+    assert verdicts == [UNDECIDED, CONTRADICTED, SUPPORTED]
     assert "normal 5 seeds @ 1.5×10⁴; 1 diverged" in md
     assert "beta_ad 5 seeds/task @ 5×10⁴; normal 5 seeds/task @ 1.5×10⁴; 2 diverged" in md
     assert "Runs in the table: 40, of which 2 diverged" in md
@@ -656,11 +687,11 @@ def test_cli_writes_claims_md_with_rules_verdicts_and_horizons(tmp_path: Path) -
         plot.run(plot.build_parser().parse_args(argv + ["--formats", "png"]))
     assert any("claims: not checked" in str(w.message) for w in rec)
     md2 = (tmp_path / "o2" / "claims.md").read_text()
-    assert plot.CLAIM_RULES.rstrip("\n") in md2 and "--no-aggregate" in md2
+    assert CLAIM_RULES.rstrip("\n") in md2 and "--no-aggregate" in md2
     assert md2.count("**Verdict: not checked**") == 3 and "is inside" in md2
 
 
 def test_docs_claims_quotes_the_rules() -> None:
     doc = (REPO / "docs" / "claims.md").read_text(encoding="utf-8")
-    assert plot.CLAIM_RULES.rstrip("\n") in doc
+    assert CLAIM_RULES.rstrip("\n") in doc
     assert "claims.md" in (REPO / "docs" / "sweep.md").read_text(encoding="utf-8")

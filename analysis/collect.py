@@ -1,14 +1,14 @@
-#!/usr/bin/env python
-"""Copy the small text outputs of the Hopper-v4 50k runs into this directory and compare bf16
-with fp32.
+"""Copy the small text outputs of a run tree into a results folder, and compare bf16 with fp32.
 
-    python results/hopper/collect.py experiments/hopper50k
+    python -m analysis.collect experiments/hopper50k results/hopper
 
 copies ``{task}/{variant}/seed_{n}/{progress.csv,result.json,config.json}`` from the run tree
-into ``results/hopper/runs/`` (no weights, checkpoints or events) and writes
-``precision_check.md``: for Beta-OMT in bf16 against fp32, per evaluation step, the bf16 seed
-mean against the fp32 band (mean ± 2 std over seeds, population std as ``plot.py``), and a
-two-sided Mann-Whitney U test and Welch's t-test of the final returns.
+into ``DEST/runs/`` (no weights, checkpoints or events) and, where a task has both
+``beta_omt`` and ``beta_omt-bf16``, writes ``DEST/precision_check.md``: for Beta-OMT in bf16
+against fp32, per evaluation step, the bf16 seed mean against the fp32 band (mean ± 2 std over
+seeds, population std as ``plot.py``), and a two-sided Mann-Whitney U test and Welch's t-test
+of the final returns. With the tree ``DEST/runs`` itself nothing is copied and the check is
+written again from the committed runs.
 """
 
 from __future__ import annotations
@@ -16,13 +16,17 @@ from __future__ import annotations
 import csv
 import shutil
 import sys
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
 from scipy import stats
 
-HERE = Path(__file__).resolve().parent
+from harness.cli import OneLineParser
+from harness.exits import EXIT_OK, EXIT_USAGE
+
 FILES = ("progress.csv", "result.json", "config.json")
+CHECK = "precision_check.md"
 
 
 def copy_runs(src: Path, dst: Path) -> list[Path]:
@@ -91,21 +95,26 @@ def precision_check(fp32: Path, bf16: Path) -> str:
     return "\n".join(lines) + "\n"
 
 
-def main(argv: list[str]) -> int:
-    if len(argv) != 1:
-        print("usage: collect.py RUN_TREE (e.g. experiments/hopper50k)", file=sys.stderr)
-        return 2
-    src = Path(argv[0])
-    copied = copy_runs(src, HERE / "runs")
-    print(f"copied {len(copied)} runs into {HERE / 'runs'}")
-    task = HERE / "runs" / "Hopper-v4"
-    if (task / "beta_omt").is_dir() and (task / "beta_omt-bf16").is_dir():
-        (HERE / "precision_check.md").write_text(
-            precision_check(task / "beta_omt", task / "beta_omt-bf16")
-        )
-        print(f"wrote {HERE / 'precision_check.md'}")
-    return 0
+def main(argv: Sequence[str] | None = None) -> int:
+    """Copy, then write the precision check where the runs allow it."""
+    p = OneLineParser(prog="collect", description=__doc__.split("\n\n")[0])
+    p.add_argument("tree", type=Path, help="the run tree, e.g. experiments/hopper50k")
+    p.add_argument("dest", type=Path, help="the results folder, e.g. results/hopper")
+    args = p.parse_args(sys.argv[1:] if argv is None else argv)
+    if not args.tree.is_dir():
+        print(f"collect: error: {args.tree}: no such folder", file=sys.stderr)
+        return EXIT_USAGE
+    runs = args.dest / "runs"
+    if args.tree.resolve() != runs.resolve():
+        copied = copy_runs(args.tree, runs)
+        print(f"copied {len(copied)} runs into {runs}")
+    for task in sorted(p for p in runs.glob("*") if p.is_dir()):
+        if (task / "beta_omt").is_dir() and (task / "beta_omt-bf16").is_dir():
+            text = precision_check(task / "beta_omt", task / "beta_omt-bf16")
+            (args.dest / CHECK).write_text(text)
+            print(f"wrote {args.dest / CHECK}")
+    return EXIT_OK
 
 
 if __name__ == "__main__":
-    sys.exit(main(sys.argv[1:]))
+    sys.exit(main())
