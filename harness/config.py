@@ -72,6 +72,11 @@ class Config:
     snapshot_precision: str = "fp32"
     precision: str = "fp32"
     group_noise: Noise = DEFAULT_NOISE
+    logger: str = "tensorboard"
+    wandb_project: str | None = None
+    wandb_entity: str | None = None
+    wandb_group: str | None = None
+    wandb_tags: list[str] = field(default_factory=list)
 
     @property
     def variant(self) -> str:
@@ -101,6 +106,10 @@ class Config:
 #: ``--precision`` values: the update's hidden layers in float32 or bfloat16; ``auto`` picks
 #: bf16 where the hardware probe (:func:`harness.machine.resolve_precision`) says it pays.
 PRECISIONS = ("fp32", "bf16", "auto")
+
+#: ``--logger`` values: TensorBoard events only, or TensorBoard events and one Weights & Biases
+#: run per member (:mod:`harness.tracking`).
+LOGGERS = ("tensorboard", "wandb")
 
 SEED_MAX = 2**31 - 2
 """Largest ``--seed``: EnvPool takes int32 seeds and the test envs get ``seed + 1``."""
@@ -192,7 +201,7 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_false",
         help="keep the replay buffer out of checkpoints (resume refills it)",
     )
-    a("--progress-bar", action="store_true", help="show Tianshou's tqdm bars")
+    a("--progress-bar", action="store_true", help="a tqdm bar per epoch, with the run's ETA")
     a("--no-check-finite", dest="check_finite", action="store_false", help="skip NaN checks")
     a(
         "--reference-update",
@@ -232,12 +241,29 @@ def build_parser() -> argparse.ArgumentParser:
         "differences from their critics) and Adam's second moment in bfloat16, Adam's first "
         "moment dropped (about 4x smaller)",
     )
+    _tracking_flags(p)
     a(
         "--keep-buffer",
         action="store_true",
         help="keep the replay buffer of a finished run (to continue it to more --total-steps)",
     )
     return p
+
+
+def _tracking_flags(p: argparse.ArgumentParser) -> None:
+    """``--logger`` and the Weights & Biases flags (:mod:`harness.tracking`)."""
+    a = p.add_argument
+    a(
+        "--logger",
+        choices=LOGGERS,
+        default=Config.logger,
+        help="tensorboard: TensorBoard events; wandb: also one W&B run per seed, grouped by task "
+        "and variant (pip install -e '.[wandb]'; WANDB_MODE=offline: local, wandb sync later)",
+    )
+    a("--wandb-project", default=None, help="W&B project (unset: $WANDB_PROJECT, else sac-beta)")
+    a("--wandb-entity", default=None, help="W&B entity, a team or user (unset: W&B's default)")
+    a("--wandb-group", default=None, help="W&B group of every run (unset: {task}-{variant})")
+    a("--wandb-tags", nargs="*", default=[], metavar="TAG", help="W&B tags of every run")
 
 
 def _require(cond: bool, message: str) -> None:

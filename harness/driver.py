@@ -18,8 +18,9 @@ model state is (:class:`harness.engine.Engine`: K runs in one batched update;
 
 Checkpoints (each epoch): each running run's new buffer chunk, then one ``checkpoint.pt`` in
 the first run's directory with the path's model state, the counters, every RNG state and each
-run's state. When every run finished (and not ``--keep-buffer``) the checkpoint and the chunks
-are deleted; after a divergence they are kept.
+run's state (with its W&B run's id, ``--logger wandb``: :mod:`harness.tracking`). When every
+run finished (and not ``--keep-buffer``) the checkpoint and the chunks are deleted; after a
+divergence they are kept.
 """
 
 from __future__ import annotations
@@ -38,6 +39,7 @@ from harness import tianshou_compat as compat
 from harness.config import Config, UsageError, resolve_device, resolve_threads
 from harness.envs import action_spaces, mujoco_log_into
 from harness.exits import EXIT_DIVERGED, EXIT_OK
+from harness.io import read_json
 from harness.runfiles import RunFiles
 from harness.runlog import RunLog
 from harness.runstate import Counters, Placement, RunState, best_of, test_summary
@@ -88,6 +90,7 @@ class Driver:
         self.runs: list[Run] = []
         self.wall_offset = 0.0
         self.snapshot_step = 0  # env step of the last snapshot (--snapshot-every)
+        self.pace = runlog.Pace(cfg.total_steps)  # the ETA of the console lines and the bar
         self.t0 = time.time()
 
     def make_run(self, index: int, cfg: Config, buffer: Any, envs: Any) -> Run:
@@ -159,6 +162,7 @@ class Driver:
     def train(self, resume_state: dict[str, Any] | None) -> int:
         """Train (or resume) every unfinished run; the exit code."""
         self.t0 = time.time()
+        error: BaseException | None = None
         try:
             if resume_state is None:
                 self._open_logs(None)
@@ -169,13 +173,17 @@ class Driver:
                 self._open_logs(self.counters().env_step + 1)
                 self.resumed()
             while self.counters().env_step < self.cfg.total_steps and self.running():
+                self.pace.mark(self.counters().env_step)
                 self.train_epoch()
                 self.save_checkpoint()
             for run in self.running():
                 self.finish(run)
+        except BaseException as exc:
+            error = exc
+            raise
         finally:
             for run in self.runs:
-                run.log.close()
+                run.log.close(error)
         diverged = any(r.state.status == "diverged" for r in self.runs)
         if not diverged and not self.cfg.keep_buffer:
             for run in self.runs:  # the checkpoint first: no reference to deleted chunks
@@ -183,13 +191,26 @@ class Driver:
         return EXIT_DIVERGED if diverged else EXIT_OK
 
     def _open_logs(self, purge_step: int | None) -> None:
+        """TensorBoard for every running run; with ``--logger wandb`` its W&B run too (the
+        one its checkpoint names, if any), which gets its ``config.json``."""
         for run in self.running():
             run.log.open(purge_step)
+        if self.cfg.logger != "wandb":
+            return
+        from harness.tracking import WandbRun
+
+        for run in self.running():
+            config = read_json(run.files.path("config.json"))
+            resumed = purge_step is not None  # its W&B run may lack rows (harness.tracking)
+            rows = run.log.progress.rows() if resumed else []
+            run.log.track(WandbRun.start(run.cfg, config, run.log.tracker_id, rows))
 
     def evaluated(self, run: Run, test: Any, alpha: float, tensorboard: bool) -> None:
         """Run ``run``'s evaluation ``test`` at the current counters: its row and line."""
-        run.state.last_test = test_summary(test, self.counters().env_step)
-        run.log.evaluation(self.counters(), self.wall(), test, run.state, alpha, tensorboard)
+        step = self.counters().env_step
+        run.state.last_test = test_summary(test, step)
+        eta = self.pace.eta(step)
+        run.log.evaluation(self.counters(), self.wall(), test, run.state, alpha, tensorboard, eta)
 
     def improve_best(self, run: Run, test: Any, force: bool) -> None:
         """Keep ``test`` as the best evaluation if its mean return is higher (Tianshou's
@@ -223,8 +244,8 @@ class Driver:
         step = self.counters().env_step
         run.state.status, run.state.reason, run.state.stop_step = "diverged", reason, step
         rows = run.log.progress.rows()
-        run.files.write_result(run.state, rows, step, self.wall(), run.placement)
-        run.log.diverged(reason, step, group=len(self.runs) > 1)
+        result = run.files.write_result(run.state, rows, step, self.wall(), run.placement)
+        run.log.diverged(reason, step, group=len(self.runs) > 1, result=result)
         self.stopped(run)
 
     # -- checkpoints ----------------------------------------------------------------------
@@ -297,6 +318,7 @@ def run_checkpoint(run: Run, keep_buffer: bool) -> dict[str, Any]:
         "buffer_rng": compat.sampler_state(run.buffer),
         "action_space_rng": [s.np_random.bit_generator.state for s in run.spaces],
         "chunks": run.chunks.state(run.buffer) if keep_buffer else None,
+        "wandb_id": run.log.tracker_id,
     }
 
 
@@ -305,6 +327,7 @@ def restore_run(run: Run, saved: dict[str, Any], env_step: int) -> None:
     predates the divergence); a running one becomes unfinished again (``result.json``
     removed, rows after ``env_step`` dropped)."""
     run.state = RunState.from_checkpoint(saved)
+    run.log.tracker_id = saved.get("wandb_id")  # --logger wandb continues this W&B run
     for space, rng in zip(run.spaces, saved["action_space_rng"], strict=True):
         space.np_random.bit_generator.state = rng
     done = run.files.recorded_result() if run.running else None
@@ -332,6 +355,10 @@ def launch(path: type[Driver], cfg: Config, seeds: Sequence[int]) -> int:
     diverged). Bad input, and a run another process holds, raise
     :class:`harness.config.UsageError`."""
     seeds = list(seeds)
+    if cfg.logger == "wandb":  # before anything is written
+        from harness.tracking import check_wandb
+
+        check_wandb()
     runfiles.check_logdir(cfg)
     dirs = [c.run_dir for c in runfiles.member_configs(cfg, seeds)]
     try:

@@ -174,11 +174,21 @@ def info_stats(m: Member, wall: float, update_step: int) -> InfoStats:
     )
 
 
+BAR_ETA_EVERY = 100
+"""Env steps between updates of the progress bar's ETA."""
+
+
 def progress_bar(steps: int, epoch: int) -> Any:
-    """``--progress-bar``: a tqdm bar over an epoch's env steps (on stderr)."""
+    """``--progress-bar``: a tqdm bar over an epoch's env steps (on stderr); its postfix is the
+    command's ETA (:func:`bar_eta`)."""
     from tqdm import tqdm
 
     return tqdm(total=steps, desc=f"Epoch #{epoch}", unit="step", dynamic_ncols=True)
+
+
+def bar_eta(bar: Any, pace: runlog.Pace, env_step: int) -> None:
+    """Show the time left to ``--total-steps`` on ``bar`` (drawn at its next refresh)."""
+    bar.set_postfix_str(runlog.eta_text(pace.eta_now(env_step)), refresh=False)
 
 
 class Engine(Driver):
@@ -252,13 +262,17 @@ class Engine(Driver):
         at ``--total-steps``), the parameter check and the evaluations."""
         steps = self.cfg.epoch_length(self.env_step)
         bar = progress_bar(steps, self.epoch + 1) if self.cfg.progress_bar else None
-        for _ in range(steps):
+        if bar is not None:
+            bar_eta(bar, self.pace, self.env_step)
+        for i in range(steps):
             t, running = time.time(), self.running()
             self.step()
             dt = time.time() - t
             for run in running:
                 run.state.train_time += dt
             if bar is not None:
+                if (i + 1) % BAR_ETA_EVERY == 0:
+                    bar_eta(bar, self.pace, self.env_step)
                 bar.update(1)
             if not self.running():
                 break

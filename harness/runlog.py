@@ -4,7 +4,11 @@ The engine (:mod:`harness.engine`) and the reference path (:mod:`harness.referen
 through :class:`RunLog`, so a ``--seed`` run, a member of a ``--seeds`` group and a
 ``--reference-update`` run write one format. ``progress.csv`` has one row per evaluation (the
 columns of :data:`harness.io.PROGRESS_COLUMNS`); TensorBoard gets Tianshou's ``train/``,
-``update/``, ``test/`` and ``info/`` scalars at Tianshou's intervals.
+``update/``, ``test/`` and ``info/`` scalars at Tianshou's intervals; with ``--logger wandb``
+each run also has a W&B run (:mod:`harness.tracking`), which gets every row and the result.
+
+The console line of an evaluation ends with the command's ETA (:class:`Pace`): the time left to
+``--total-steps`` at the rate of the last :data:`PACE_WINDOW` epochs, one figure for a group.
 """
 
 from __future__ import annotations
@@ -12,8 +16,10 @@ from __future__ import annotations
 import dataclasses
 import os
 import sys
+import time
+from collections import deque
 from collections.abc import Callable
-from typing import Any
+from typing import Any, Protocol
 
 from harness.checkpoint import SNAPSHOT
 from harness.io import ProgressCSV
@@ -22,6 +28,84 @@ from harness.runstate import Counters, RunState
 LOSS_COLUMNS = ("actor_loss", "critic1_loss", "critic2_loss", "alpha", "alpha_loss")
 LOG_INTERVAL = 1000
 """Env steps between the ``train/`` and ``update/`` scalars of TensorBoard (Tianshou's)."""
+PACE_WINDOW = 5
+"""Epochs over which :class:`Pace` measures the recent rate."""
+
+
+class Tracker(Protocol):
+    """An experiment tracker's run beside the files (:class:`harness.tracking.WandbRun`)."""
+
+    @property
+    def id(self) -> str: ...
+
+    def evaluation(self, row: dict[str, Any]) -> None: ...
+
+    def finished(self, result: dict[str, Any]) -> None: ...
+
+    def diverged(self, result: dict[str, Any]) -> None: ...
+
+    def close(self, error: BaseException | None = None) -> None: ...
+
+
+def format_duration(seconds: float) -> str:
+    """``42s``, ``12m05s``, ``3h07m``, ``2d04h``: at most two units."""
+    s = max(0, round(seconds))
+    if s < 60:
+        return f"{s}s"
+    if s < 3600:
+        return f"{s // 60}m{s % 60:02d}s"
+    if s < 86400:
+        return f"{s // 3600}h{s % 3600 // 60:02d}m"
+    return f"{s // 86400}d{s % 86400 // 3600:02d}h"
+
+
+class Pace:
+    """A command's recent rate and the time left to ``total_steps`` (its ETA).
+
+    The driver marks the env step at the start of each epoch (:meth:`mark`); the rate is env
+    steps per wall-clock second since the oldest of the last ``window`` marks, so it counts
+    what the run spends besides training (evaluations, checkpoints) and not the warm-up, a
+    resume's refill or the time before the launch. One figure for a group: the members share
+    the env step.
+    """
+
+    def __init__(
+        self,
+        total_steps: int,
+        window: int = PACE_WINDOW,
+        clock: Callable[[], float] = time.monotonic,
+    ) -> None:
+        self.total_steps = total_steps
+        self.clock = clock
+        self.marks: deque[tuple[int, float]] = deque(maxlen=window)
+        self._cached: tuple[int, float | None] | None = None
+
+    def mark(self, env_step: int) -> None:
+        self.marks.append((env_step, self.clock()))
+
+    def eta_now(self, env_step: int) -> float | None:
+        """Seconds left at ``env_step`` now; ``None`` before any rate (the warm-up's line)."""
+        if env_step >= self.total_steps:
+            return 0.0
+        if not self.marks:
+            return None
+        step0, t0 = self.marks[0]
+        elapsed = self.clock() - t0
+        if env_step <= step0 or elapsed <= 0:
+            return None
+        return (self.total_steps - env_step) * elapsed / (env_step - step0)
+
+    def eta(self, env_step: int) -> float | None:
+        """:meth:`eta_now` at the first call for ``env_step``, the same figure after it (every
+        member's line of one evaluation round shows one ETA)."""
+        if self._cached is None or self._cached[0] != env_step:
+            self._cached = (env_step, self.eta_now(env_step))
+        return self._cached[1]
+
+
+def eta_text(seconds: float | None) -> str:
+    """``ETA 3h07m`` (``ETA --`` without a rate yet)."""
+    return "ETA --" if seconds is None else f"ETA {format_duration(seconds)}"
 
 
 class RunLog:
@@ -35,6 +119,9 @@ class RunLog:
         self.prefix = f"seed {seed} " if group else ""
         self.progress = ProgressCSV(os.path.join(run_dir, "progress.csv"))
         self.tensorboard: Any = None
+        self.tracker: Tracker | None = None
+        self.tracker_id: str | None = None
+        """The tracker run's id (kept in the checkpoint: ``--resume`` reopens that run)."""
 
     # -- TensorBoard --------------------------------------------------------------------
     def open(self, purge_step: int | None) -> Any:
@@ -49,9 +136,16 @@ class RunLog:
         )
         return self.tensorboard
 
-    def close(self) -> None:
+    def track(self, tracker: Tracker) -> None:
+        """Log the rows and the result to ``tracker`` too."""
+        self.tracker, self.tracker_id = tracker, tracker.id
+
+    def close(self, error: BaseException | None = None) -> None:
+        """Close the logs (``error``: what ended the launch, if it did not end normally)."""
         if self.tensorboard is not None:
             self.tensorboard.finalize()
+        if self.tracker is not None:
+            self.tracker.close(error)
 
     def training(self, stats: Callable[[], Any], env_step: int) -> None:
         """A collection's ``train/`` scalars: ``stats()`` (its ``CollectStats``) is built only
@@ -78,10 +172,12 @@ class RunLog:
         state: RunState,
         alpha: float,
         tensorboard: bool,
+        eta: float | None = None,
     ) -> dict[str, Any]:
         """Append the ``progress.csv`` row of evaluation ``test`` at ``counters`` with the last
         update's losses (``alpha`` alone before any), write its ``test/`` scalars
-        (``tensorboard``) and print the console line; the row."""
+        (``tensorboard``) and the tracker's row, and print the console line with ``eta``
+        (seconds left); the row."""
         row: dict[str, Any] = {
             "env_step": counters.env_step,
             "update_step": counters.update_step,
@@ -98,17 +194,21 @@ class RunLog:
         self.progress.append(row)
         if tensorboard and self.tensorboard is not None:
             self.tensorboard.log_test_data(dataclasses.asdict(test), counters.env_step)
+        if self.tracker is not None:
+            self.tracker.evaluation(row)
         trained = counters.env_step - self.start_steps
         speed = f"{trained / state.train_time:6.1f} steps/s" if state.train_time else "warm-up done"
         print(
             f"{self.prefix}env_step {counters.env_step:>8d} | test return "
             f"{row['test_return_mean']:9.2f} +- {row['test_return_std']:7.2f} | length "
-            f"{row['test_length_mean']:6.1f} | {speed}",
+            f"{row['test_length_mean']:6.1f} | {speed} | {eta_text(eta)}",
             flush=True,
         )
         return row
 
     def finished(self, result: dict[str, Any]) -> None:
+        if self.tracker is not None:
+            self.tracker.finished(result)
         speed = result["steps_per_s"]
         print(
             f"finished {result['task']} {result['variant']} seed {self.seed}: final return "
@@ -118,7 +218,12 @@ class RunLog:
             flush=True,
         )
 
-    def diverged(self, reason: str, step: int, group: bool) -> None:
+    def diverged(
+        self, reason: str, step: int, group: bool, result: dict[str, Any] | None = None
+    ) -> None:
+        """The line of a divergence; the tracker's run ends failed with ``result``."""
+        if self.tracker is not None and result is not None:
+            self.tracker.diverged(result)
         others = " (the group goes on)" if group else " (last good checkpoint kept)"
         print(
             f"mujoco_sac.py: seed {self.seed} diverged at env step {step}: {reason}{others}",
