@@ -20,7 +20,8 @@ from harness.exits import EXIT_INTERRUPTED, EXIT_USAGE, TianshouVersionError
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Parse, validate and run; bad input exits 2 with one line on stderr."""
-    from harness.config import UsageError, parse_command
+    from harness.config import parse_command
+    from harness.exits import UsageError
 
     # Tianshou imports Ray (~0.5 s) for its RayVectorEnv, which a training process never uses.
     sys.modules.setdefault("ray", None)  # type: ignore[arg-type]

@@ -9,7 +9,6 @@ goes: the analysis never fails because of the data.
 from __future__ import annotations
 
 import csv
-import json
 import math
 import re
 import warnings
@@ -21,6 +20,7 @@ from typing import Any
 import numpy as np
 
 import paper_results as paper
+from harness.io import json_object
 
 #: The columns the analysis needs.
 REQUIRED_COLUMNS = ("env_step", "test_return_mean")
@@ -159,15 +159,6 @@ def load_progress(path: Path) -> tuple[np.ndarray, np.ndarray, list[str]]:
     return steps, returns, notes
 
 
-def read_json(path: Path) -> dict[str, Any] | None:
-    """A JSON object from ``path``; ``None`` where it is missing, unreadable or not an object."""
-    try:
-        data = json.loads(path.read_text())
-    except (OSError, ValueError):
-        return None
-    return data if isinstance(data, dict) else None
-
-
 def discover_runs(root: Path) -> list[Run]:
     """Load every ``{root}/{task}/{variant}/seed_{n}/progress.csv``.
 
@@ -210,7 +201,7 @@ def _load_run(task: str, variant: str, seed: int, run_dir: Path) -> Run | None:
         return None
     for note in notes:
         warn(f"{name}: {note}")
-    result = read_json(run_dir / "result.json")
+    result = json_object(run_dir / "result.json")
     if result is None:
         status = "unfinished"
         if (run_dir / "result.json").exists():
@@ -218,7 +209,7 @@ def _load_run(task: str, variant: str, seed: int, run_dir: Path) -> Run | None:
         warn(f"{name}: unfinished (no result.json): used up to env_step {int(steps[-1])}")
     else:
         status = str(result.get("status", "unknown"))
-    config = read_json(run_dir / "config.json") or {}
+    config = json_object(run_dir / "config.json") or {}
     return Run(task, variant, seed, run_dir, steps, returns, status, result, config)
 
 

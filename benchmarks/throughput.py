@@ -89,7 +89,8 @@ from benchmarks.variants import (  # noqa: E402
     machine_line,
     parse_variant,
 )
-from harness.config import UsageError, validate  # noqa: E402
+from harness.config import validate  # noqa: E402
+from harness.exits import UsageError  # noqa: E402
 
 __all__ = ["main", "run_step_macs", "update_products"]  # the bound's formulas, for the tests
 

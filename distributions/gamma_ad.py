@@ -26,8 +26,9 @@ out):
 
 * ``"numba"`` (CPU tensors, default there): Eigen's float64 loop ported line by line -- same
   series/fraction switch (fraction iff x > 1 and x > a), recurrences, stopping rules and 500
-  iteration cap -- compiled with numba (a dependency of Tianshou). It matches mpmath to ~1e-13
-  and TF's float64 ``RandomGammaGrad`` to < 1e-12 (``tests/test_gamma_ad.py``).
+  iteration cap -- compiled with numba (a dependency of Tianshou), in
+  :mod:`distributions.gamma_eigen`. It matches mpmath to ~1e-13 and TF's float64
+  ``RandomGammaGrad`` to < 1e-12 (``tests/test_gamma_ad.py``).
   Differences: our output is d log x/da, and we do not return 0 where Eigen's x^a e^-x/Gamma(a)
   underflows (tiny x), since the log-space form needs no such cut-off.
 * ``"torch"`` (any device, e.g. CUDA; the fallback without numba): device-agnostic tensor
@@ -55,18 +56,15 @@ log and gradient.
 from __future__ import annotations
 
 import math
-from typing import Any
 
 import numpy as np
 import torch
 
 from distributions.errors import InvalidConcentrationError, first_invalid_concentration
+from distributions.gamma_eigen import numba_kernels
 
 IMPLS = ("auto", "numba", "torch")
 """``"auto"``: numba for CPU tensors when numba is importable, else the torch code."""
-
-EIGEN_MAX_ITER = 500
-"""Eigen's iteration cap for float64 ``gamma_sample_der_alpha`` (used by the numba kernel)."""
 
 REL_TOL = 1e-13
 """Torch path: stop when the derivative changes by less than this (relative) over a step."""
@@ -87,164 +85,6 @@ MAX_TERMS = 1024
 
 DUAL_H = 2.0**-200
 """Torch path: dual-number step; a + eps is carried as the complex a + i h (d/da = Im / h)."""
-
-
-def _dlog_one(a: float, lx: float) -> float:  # pragma: no cover - compiled by numba
-    """d log x / da at (a, log x): Eigen's ``gamma_sample_der_alpha`` in float64.
-
-    ``igamma_generic_impl`` picks the fraction iff x > 1 and x > a; ``igamma_series_impl`` and
-    ``igammac_cf_impl`` are transcribed in SAMPLE_DERIVATIVE mode with their stopping rules
-    and 500-iteration cap; the final factor x (and Eigen's ``main_igamma_term == 0`` cut-off)
-    are dropped to return d log x/da. Plain Python; :func:`_numba_kernels` registers it with
-    numba (``register_jitable``), which then compiles it into the loops below.
-    """
-    machep = 1.1102230246251565e-16  # cephes_helper<double>::machep() = eps / 2
-    big = 4503599627370496.0  # 1 / eps
-    biginv = 2.220446049250313e-16
-    if not a > 0.0 or lx != lx:
-        return math.nan
-    x = math.exp(lx)
-    # psi(a): recurrence up to z >= 10, then the asymptotic series (error ~1e-16).
-    z = a
-    psi = 0.0
-    while z < 10.0:
-        psi -= 1.0 / z
-        z += 1.0
-    iz2 = 1.0 / (z * z)
-    poly = iz2 * (
-        1.0 / 12
-        - iz2
-        * (
-            1.0 / 120
-            - iz2 * (1.0 / 252 - iz2 * (1.0 / 240 - iz2 * (1.0 / 132 - iz2 * (691.0 / 32760))))
-        )
-    )
-    psi += math.log(z) - 0.5 / z - poly
-    if x > 1.0 and x > a:  # igammac_cf_impl
-        y = 1.0 - a
-        zz = x + y + 1.0
-        c = 0.0
-        pkm2 = 1.0
-        qkm2 = x
-        pkm1 = x + 1.0
-        qkm1 = zz * x
-        ans = pkm1 / qkm1
-        dpkm2 = 0.0
-        dqkm2 = 0.0
-        dpkm1 = 0.0
-        dqkm1 = -x
-        dans = (dpkm1 - ans * dqkm1) / qkm1
-        for _ in range(EIGEN_MAX_ITER):
-            c += 1.0
-            y += 1.0
-            zz += 2.0
-            yc = y * c
-            pk = pkm1 * zz - pkm2 * yc
-            qk = qkm1 * zz - qkm2 * yc
-            dpk = dpkm1 * zz - pkm1 - dpkm2 * yc + pkm2 * c
-            dqk = dqkm1 * zz - qkm1 - dqkm2 * yc + qkm2 * c
-            if qk != 0.0:
-                ans = pk / qk
-                dans_prev = dans
-                dans = (dpk - ans * dqk) / qk
-                if abs(dans - dans_prev) <= machep:
-                    break
-            pkm2 = pkm1
-            pkm1 = pk
-            qkm2 = qkm1
-            qkm1 = qk
-            dpkm2 = dpkm1
-            dpkm1 = dpk
-            dqkm2 = dqkm1
-            dqkm1 = dqk
-            if abs(pk) > big:
-                pkm2 *= biginv
-                pkm1 *= biginv
-                qkm2 *= biginv
-                qkm1 *= biginv
-                dpkm2 *= biginv
-                dpkm1 *= biginv
-                dqkm2 *= biginv
-                dqkm1 *= biginv
-        return dans + ans * (lx - psi)
-    # igamma_series_impl
-    r = a
-    c = 1.0
-    ans = 1.0
-    dc = 0.0
-    dans = 0.0
-    for _ in range(EIGEN_MAX_ITER):
-        r += 1.0
-        term = x / r
-        dterm = -x / (r * r)
-        dc = term * dc + dterm * c
-        dans += dc
-        c *= term
-        ans += c
-        if abs(dc) <= machep * abs(dans):
-            break
-    return -(dans + ans * (lx - psi - 1.0 / a)) / a
-
-
-def _dlog_loop(a: Any, log_x: Any, out: Any) -> None:  # pragma: no cover - compiled
-    """out[i] = d log x/da at (a[i], log_x[i]) (numpy float64 arrays)."""
-    for i in range(a.shape[0]):
-        out[i] = _dlog_one(a[i], log_x[i])
-
-
-def _beta_loop(conc: Any, g: Any, u: Any, need_grad: bool, out: Any) -> None:  # pragma: no cover
-    """Beta draws and derivatives from gamma draws, fused (numpy float64 arrays).
-
-    ``conc`` = (a, b) flat (2n), ``g`` their Gamma draws (of a + 1 where a < 1, then scaled by
-    ``u``^(1/a) in log space; ``u`` empty when no concentration is < 1). ``out`` rows:
-    z, dz/da, dz/db, log g1, log g2.
-    """
-    n = conc.shape[0] // 2
-    for i in range(n):
-        lg1 = math.log(g[i])
-        lg2 = math.log(g[n + i])
-        if u.shape[0]:
-            if conc[i] < 1.0:
-                lg1 += math.log1p(-u[i]) / conc[i]
-            if conc[n + i] < 1.0:
-                lg2 += math.log1p(-u[n + i]) / conc[n + i]
-        t = lg1 - lg2  # z = sigmoid(t)
-        if t >= 0.0:
-            z = 1.0 / (1.0 + math.exp(-t))
-        else:
-            e = math.exp(t)
-            z = e / (1.0 + e)
-        out[0, i] = z
-        out[3, i] = lg1
-        out[4, i] = lg2
-        if need_grad:
-            zz = z * (1.0 - z)
-            out[1, i] = zz * _dlog_one(conc[i], lg1)
-            out[2, i] = -zz * _dlog_one(conc[n + i], lg2)
-
-
-_NUMBA: dict[str, Any] = {}
-
-
-def _numba_kernels() -> dict[str, Any] | None:
-    """The compiled loops, or ``None`` without numba.
-
-    numba is imported here, on the first use of the numba implementation (``impl="auto"`` or
-    ``"numba"`` with CPU tensors), not when this module is imported; the result, ``None``
-    included, is kept for the process. The loops are compiled lazily on their first call and
-    cached on disk (``cache=True``).
-    """
-    if "kernels" not in _NUMBA:
-        try:  # numba ships with Tianshou; without it the torch code path is used everywhere
-            import numba
-            from numba.extending import register_jitable
-        except ImportError:  # pragma: no cover
-            _NUMBA["kernels"] = None
-        else:
-            register_jitable(_dlog_one)  # callable from the loops' compiled code (same object)
-            jit = numba.njit(cache=True, nogil=True)
-            _NUMBA["kernels"] = {"dlog": jit(_dlog_loop), "beta": jit(_beta_loop)}
-    return _NUMBA["kernels"]
 
 
 def _series_dlog(a: torch.Tensor, x: torch.Tensor, ell: torch.Tensor) -> torch.Tensor:
@@ -366,8 +206,8 @@ def _resolve(impl: str, device: torch.device) -> str:
     if impl not in IMPLS:
         raise ValueError(f"unknown implementation {impl!r}; choose from {IMPLS}")
     if impl == "auto":
-        return "numba" if device.type == "cpu" and _numba_kernels() is not None else "torch"
-    if impl == "numba" and (device.type != "cpu" or _numba_kernels() is None):
+        return "numba" if device.type == "cpu" and numba_kernels() is not None else "torch"
+    if impl == "numba" and (device.type != "cpu" or numba_kernels() is None):
         raise RuntimeError("the numba implementation needs numba and CPU tensors")
     return impl
 
@@ -388,7 +228,7 @@ def log_gamma_grad_alpha(
     lx = log_x.detach().to(a.device, torch.float64).reshape(-1).contiguous()
     if _resolve(impl, a.device) == "numba":
         out_np = np.empty(a.shape[0])
-        _numba_kernels()["dlog"](a.numpy(), lx.numpy(), out_np)
+        numba_kernels()["dlog"](a.numpy(), lx.numpy(), out_np)
         out = torch.from_numpy(out_np)
     else:
         out = _dlog_torch(a, lx)
@@ -462,7 +302,7 @@ def _beta_draw(
         )
         u = _uniform_like(ab, generator) if boost else torch.empty(0, dtype=torch.float64)
         out = np.empty((5, conc.shape[0] // 2))
-        _numba_kernels()["beta"](conc, g.numpy(), u.numpy(), need_grad, out)
+        numba_kernels()["beta"](conc, g.numpy(), u.numpy(), need_grad, out)
         z, da, db, lg1, lg2 = torch.from_numpy(out)
         return (z, da, db, lg1, lg2) if need_grad else (z, None, None, lg1, lg2)
     log_g = sample_log_gamma(ab, generator)

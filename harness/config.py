@@ -16,6 +16,8 @@ from typing import Any, Literal
 
 import paper_results as paper
 from harness.cli import OneLineParser
+from harness.exits import UsageError
+from harness.resources import check_device, check_memory, require, resolve_device, resolve_threads
 
 PAPER_TASKS, PAPER_DISTS = paper.TASKS, paper.DISTS
 
@@ -23,10 +25,6 @@ Noise = Literal["shared", "per_member"]
 NOISE_MODES: tuple[Noise, ...] = ("shared", "per_member")
 DEFAULT_NOISE: Noise = "per_member"
 """A group's noise mode unless told otherwise (``--group-noise``; :mod:`harness.streams`)."""
-
-
-class UsageError(ValueError):
-    """Bad command-line input; reported as one line with exit code 2."""
 
 
 @dataclass
@@ -266,27 +264,22 @@ def _tracking_flags(p: argparse.ArgumentParser) -> None:
     a("--wandb-tags", nargs="*", default=[], metavar="TAG", help="W&B tags of every run")
 
 
-def _require(cond: bool, message: str) -> None:
-    if not cond:
-        raise UsageError(message)
-
-
 def validate(cfg: Config, members: int = 1) -> Config:
     """Check a config for impossible values (``members``: runs in the process, each with its
     own buffer and networks); raises :class:`UsageError`."""
     from distributions.errors import AD_BACKENDS
     from distributions.registry import FAMILIES
 
-    _require(cfg.dist in FAMILIES, f"unknown dist {cfg.dist!r}; choose from {sorted(FAMILIES)}")
+    require(cfg.dist in FAMILIES, f"unknown dist {cfg.dist!r}; choose from {sorted(FAMILIES)}")
     allowed = FAMILIES[cfg.dist].ablations
     for opt in cfg.ablation:
-        _require(
+        require(
             opt in allowed,
             f"ablation {opt!r} does not apply to dist {cfg.dist!r}"
             + (f" (valid: {', '.join(allowed)})" if allowed else " (it has none)"),
         )
-    _require(len(set(cfg.ablation)) == len(cfg.ablation), "ablation options repeat")
-    _require(cfg.ad_backend in AD_BACKENDS, f"unknown --ad-backend {cfg.ad_backend!r}")
+    require(len(set(cfg.ablation)) == len(cfg.ablation), "ablation options repeat")
+    require(cfg.ad_backend in AD_BACKENDS, f"unknown --ad-backend {cfg.ad_backend!r}")
     positive = {
         "--batch-size": cfg.batch_size,
         "--buffer-size": cfg.buffer_size,
@@ -299,7 +292,7 @@ def validate(cfg: Config, members: int = 1) -> Config:
         "--updates-per-step": cfg.updates_per_step,
     }
     for flag, value in positive.items():
-        _require(value > 0, f"{flag} must be positive, got {value}")
+        require(value > 0, f"{flag} must be positive, got {value}")
     finite = {
         "--actor-lr": cfg.actor_lr,
         "--critic-lr": cfg.critic_lr,
@@ -308,36 +301,36 @@ def validate(cfg: Config, members: int = 1) -> Config:
         "--target-entropy": 0.0 if cfg.target_entropy is None else cfg.target_entropy,
     }
     for flag, value in finite.items():
-        _require(math.isfinite(value), f"{flag} must be finite, got {value}")
-    _require(
+        require(math.isfinite(value), f"{flag} must be finite, got {value}")
+    require(
         cfg.updates_per_step >= 1 and cfg.updates_per_step == round(cfg.updates_per_step),
         f"--updates-per-step must be a whole number >= 1 (one env step is collected at a time), "
         f"got {cfg.updates_per_step}",
     )
-    _require(all(h > 0 for h in cfg.hidden_sizes), "--hidden-sizes must be positive")
-    _require(cfg.snapshot_every >= 0, f"--snapshot-every must be >= 0, got {cfg.snapshot_every}")
-    _require(cfg.start_steps >= 0, f"--start-steps must be >= 0, got {cfg.start_steps}")
+    require(all(h > 0 for h in cfg.hidden_sizes), "--hidden-sizes must be positive")
+    require(cfg.snapshot_every >= 0, f"--snapshot-every must be >= 0, got {cfg.snapshot_every}")
+    require(cfg.start_steps >= 0, f"--start-steps must be >= 0, got {cfg.start_steps}")
     cores = os.cpu_count() or 1
-    _require(
+    require(
         0 <= cfg.threads <= cores,
         f"--threads must be in [0, {cores}] (0: all cores), got {cfg.threads}",
     )
-    _require(0 <= cfg.seed <= SEED_MAX, f"--seed must be in [0, {SEED_MAX}], got {cfg.seed}")
-    _require(
+    require(0 <= cfg.seed <= SEED_MAX, f"--seed must be in [0, {SEED_MAX}], got {cfg.seed}")
+    require(
         cfg.start_steps < cfg.total_steps,
         f"--start-steps ({cfg.start_steps}) must be below --total-steps ({cfg.total_steps})",
     )
-    _require(0.0 < cfg.gamma <= 1.0, f"--gamma must be in (0, 1], got {cfg.gamma}")
-    _require(0.0 < cfg.tau <= 1.0, f"--tau must be in (0, 1], got {cfg.tau}")
-    _require(cfg.alpha >= 0.0, f"--alpha must be >= 0, got {cfg.alpha}")
-    _require(not (cfg.resume and cfg.overwrite), "--resume and --overwrite exclude each other")
-    _require(
+    require(0.0 < cfg.gamma <= 1.0, f"--gamma must be in (0, 1], got {cfg.gamma}")
+    require(0.0 < cfg.tau <= 1.0, f"--tau must be in (0, 1], got {cfg.tau}")
+    require(cfg.alpha >= 0.0, f"--alpha must be >= 0, got {cfg.alpha}")
+    require(not (cfg.resume and cfg.overwrite), "--resume and --overwrite exclude each other")
+    require(
         cfg.batch_size <= cfg.buffer_size,
         f"--batch-size ({cfg.batch_size}) must not exceed --buffer-size ({cfg.buffer_size})",
     )
     obs_dim, act_dim = _check_task(cfg.task)
-    _check_memory(cfg, obs_dim, act_dim, members)
-    _check_device(cfg.device)
+    check_memory(cfg, obs_dim, act_dim, members)
+    check_device(cfg.device)
     return cfg
 
 
@@ -347,92 +340,18 @@ def _check_task(task: str) -> tuple[int, int]:
 
     from harness.envs import probe_spaces
 
-    _require(task in gym.registry, f"unknown task {task!r} (paper: {', '.join(PAPER_TASKS)})")
+    require(task in gym.registry, f"unknown task {task!r} (paper: {', '.join(PAPER_TASKS)})")
     try:
         obs_space, space = probe_spaces(task)
     except Exception as exc:  # noqa: BLE001 - any failure to build the env is bad input
         raise UsageError(f"cannot make task {task!r}: {type(exc).__name__}: {exc}") from None
-    _require(
+    require(
         isinstance(space, gym.spaces.Box),
         f"task {task!r} has a {type(space).__name__} action space; SAC here needs a continuous "
         "(Box) action space",
     )
     obs_dim = math.prod(obs_space.shape) if obs_space.shape else 1
     return int(obs_dim), int(math.prod(space.shape))
-
-
-def available_memory() -> int | None:
-    """Bytes of memory a new process can use: Linux's ``MemAvailable`` (free plus reclaimable,
-    what the other processes leave), else the physical memory; ``None`` if unknown."""
-    try:
-        with open("/proc/meminfo") as fh:
-            for line in fh:
-                if line.startswith("MemAvailable:"):
-                    return int(line.split()[1]) * 1024
-    except (OSError, ValueError, IndexError):
-        pass
-    try:
-        return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
-    except (ValueError, OSError, AttributeError):
-        return None
-
-
-def _check_memory(cfg: Config, obs_dim: int, act_dim: int, members: int = 1) -> None:
-    """Refuse replay buffers or networks (``members`` of each) larger than the memory available
-    (:func:`available_memory`): Linux would kill the process once the buffers fill.
-
-    Tianshou allocates the buffer whole (obs, obs_next, act as float64 plus reward, flags and
-    index arrays: ~8 bytes a value). The networks: actor and two critics with Adam's two
-    moments and two target critics, float32.
-    """
-    memory = available_memory()
-    if memory is None:
-        return
-    buffer = members * cfg.buffer_size * 8 * (2 * obs_dim + act_dim + 6)
-    runs = f" x {members} runs" if members > 1 else ""
-    _require(
-        buffer <= memory,
-        f"--buffer-size {cfg.buffer_size}{runs} needs about {buffer / 2**30:.3g} GiB, more than "
-        f"the {memory / 2**30:.3g} GiB of memory available",
-    )
-    widths = [obs_dim + act_dim, *cfg.hidden_sizes, max(1, 2 * act_dim)]
-    weights = sum((a + 1) * b for a, b in zip(widths, widths[1:], strict=False))
-    networks = members * 4 * weights * (3 * 3 + 2)
-    _require(
-        networks <= memory,
-        f"--hidden-sizes {' '.join(map(str, cfg.hidden_sizes))} needs about "
-        f"{networks / 2**30:.3g} GiB of weights, more than the {memory / 2**30:.3g} GiB of "
-        "memory available",
-    )
-
-
-def _check_device(device: str) -> None:
-    if device in ("auto", "cpu"):
-        return
-    import torch
-
-    try:
-        dev = torch.device(device)
-    except RuntimeError:
-        raise UsageError(f"invalid --device {device!r}") from None
-    _require(
-        dev.type != "cuda" or torch.cuda.is_available(),
-        f"--device {device} requested but CUDA is not available",
-    )
-
-
-def resolve_device(device: str) -> Any:
-    """The ``torch.device`` of ``--device``: ``auto`` picks CUDA when available, else CPU."""
-    import torch
-
-    if device == "auto":
-        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
-    return torch.device(device)
-
-
-def resolve_threads(threads: int) -> int:
-    """``--threads``: 0 means every core this process may use."""
-    return threads or len(os.sched_getaffinity(0))
 
 
 @dataclass
@@ -451,7 +370,7 @@ def parse_settings(argv: Sequence[str]) -> tuple[Config, list[int] | None]:
     ns = vars(build_parser().parse_args(argv))
     seeds = ns.pop("seeds")
     if seeds is not None:
-        _require(ns["seed"] is None, "--seed and --seeds exclude each other")
+        require(ns["seed"] is None, "--seed and --seeds exclude each other")
         ns["seed"] = seeds[0]
     elif ns["seed"] is None:
         ns["seed"] = Config().seed
@@ -466,19 +385,19 @@ def parse_command(argv: Sequence[str] | None = None) -> Command:
     cfg, group = parse_settings(sys.argv[1:] if argv is None else argv)
     seeds = [cfg.seed] if group is None else group
     if group is not None:
-        _require(len(set(seeds)) == len(seeds), f"--seeds repeat: {seeds}")
+        require(len(set(seeds)) == len(seeds), f"--seeds repeat: {seeds}")
         for seed in seeds:
-            _require(0 <= seed <= SEED_MAX, f"--seeds must be in [0, {SEED_MAX}], got {seed}")
-        _require(not cfg.reference_update, "--reference-update trains one --seed, not --seeds")
-    _require(
+            require(0 <= seed <= SEED_MAX, f"--seeds must be in [0, {SEED_MAX}], got {seed}")
+        require(not cfg.reference_update, "--reference-update trains one --seed, not --seeds")
+    require(
         not (cfg.reference_update and cfg.precision != "fp32"),
         "--precision applies to the engine's update, not to --reference-update",
     )
-    _require(
+    require(
         not (cfg.reference_update and cfg.fused_adam),
         "--fused-adam applies to the engine's update, not to --reference-update",
     )
-    _require(
+    require(
         not (cfg.reference_update and cfg.snapshot_precision != "fp32"),
         "--snapshot-precision bf16 applies to the engine's networks, not to --reference-update",
     )

@@ -36,10 +36,11 @@ import torch
 from harness import checkpoint as ckpt
 from harness import runfiles, runlock, runlog, snapshot
 from harness import tianshou_compat as compat
-from harness.config import Config, UsageError, resolve_device, resolve_threads
+from harness.config import Config
 from harness.envs import action_spaces, mujoco_log_into
-from harness.exits import EXIT_DIVERGED, EXIT_OK
+from harness.exits import EXIT_DIVERGED, EXIT_OK, UsageError
 from harness.io import read_json
+from harness.resources import resolve_device, resolve_threads
 from harness.runfiles import RunFiles
 from harness.runlog import RunLog
 from harness.runstate import Counters, Placement, RunState, best_of, test_summary
@@ -353,7 +354,7 @@ def launch(path: type[Driver], cfg: Config, seeds: Sequence[int]) -> int:
     """Run (or resume) the runs of ``seeds`` on ``path`` (a :class:`Driver` class), holding
     every run's lock (:mod:`harness.runlock`) throughout; the exit code (0 all finished, 3 any
     diverged). Bad input, and a run another process holds, raise
-    :class:`harness.config.UsageError`."""
+    :class:`harness.exits.UsageError`."""
     seeds = list(seeds)
     if cfg.logger == "wandb":  # before anything is written
         from harness.tracking import check_wandb

@@ -403,5 +403,5 @@ class Engine(Driver):
 
 def execute(cfg: Config, seeds: Sequence[int]) -> int:
     """Run (or resume) the runs of ``seeds``; the exit code (0 all finished, 3 any
-    diverged). Bad input raises :class:`harness.config.UsageError`."""
+    diverged). Bad input raises :class:`harness.exits.UsageError`."""
     return launch(Engine, cfg, seeds)

@@ -44,9 +44,21 @@ EXIT_INTERRUPTED = 130
 """Interrupted by SIGINT (Ctrl-C): 128 + signal number 2."""
 
 
+class UsageError(ValueError):
+    """Bad input (flags, a run on disk, a lock, the machine's limits); reported as one line
+    with exit code 2 (``EXIT_USAGE``)."""
+
+
 class TianshouVersionError(ImportError):
     """The installed Tianshou is not the release :mod:`harness.tianshou_compat` was written
     against (exit code 2, one line)."""
 
 
-__all__ = ["EXIT_DIVERGED", "EXIT_INTERRUPTED", "EXIT_OK", "EXIT_USAGE", "TianshouVersionError"]
+__all__ = [
+    "EXIT_DIVERGED",
+    "EXIT_INTERRUPTED",
+    "EXIT_OK",
+    "EXIT_USAGE",
+    "TianshouVersionError",
+    "UsageError",
+]

@@ -34,7 +34,8 @@ from typing import Any
 
 from harness import checkpoint as ckpt
 from harness import settings, snapshot
-from harness.config import Config, UsageError
+from harness.config import Config
+from harness.exits import UsageError
 from harness.io import CHECKPOINT, check_writable, read_json, write_json
 from harness.runlock import LOCK
 from harness.runstate import Placement, RunState

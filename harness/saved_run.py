@@ -70,7 +70,8 @@ def config_from_json(data: dict[str, Any], run_dir: str) -> Any:
     carry other keys); missing identity fields or a failed ``validate`` mean the run is of a
     version whose config no longer parses here.
     """
-    from harness.config import Config, UsageError, validate
+    from harness.config import Config, validate
+    from harness.exits import UsageError
 
     def refuse(why: str) -> EvalError:
         return EvalError(
@@ -96,7 +97,7 @@ def resolve_device(name: str) -> Any:
     """``auto``: CUDA when available, else CPU (the harness's rule)."""
     import torch
 
-    from harness.config import resolve_device as harness_resolve
+    from harness.resources import resolve_device as harness_resolve
 
     try:
         device = harness_resolve(name)

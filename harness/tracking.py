@@ -36,8 +36,8 @@ import sys
 from collections.abc import Iterator, Sequence
 from typing import Any
 
-from harness.config import Config, UsageError
-from harness.exits import EXIT_DIVERGED, EXIT_INTERRUPTED
+from harness.config import Config
+from harness.exits import EXIT_DIVERGED, EXIT_INTERRUPTED, UsageError
 
 PIN = "wandb==0.32.0"
 INSTALL = 'pip install -e ".[wandb]"'

@@ -211,7 +211,9 @@ def test_gymnasium_fallback_runs(tmp_path: Path) -> None:
 def test_memory_check_counts_every_member_of_a_group() -> None:
     """A buffer size that fits once in the available memory but not five times is refused
     for ``--seeds`` with five seeds only (Hopper: 31 values of 8 bytes a transition)."""
-    from harness.config import UsageError, available_memory, parse_command
+    from harness.config import parse_command
+    from harness.exits import UsageError
+    from harness.resources import available_memory
 
     memory = available_memory()
     assert memory is not None and memory > 0

@@ -28,9 +28,10 @@ import torch
 from tianshou.data import ReplayBuffer
 
 from harness.checkpoint import FAULT_ENV, CheckpointError
-from harness.config import Config, UsageError
+from harness.config import Config
 from harness.engine import Engine, execute
 from harness.envs import make_envs
+from harness.exits import UsageError
 from harness.io import CHECKPOINT, PROGRESS_COLUMNS
 from harness.policy import build_algorithm
 from harness.reference import ReferenceRun

@@ -558,7 +558,8 @@ def test_bf16_update_is_close_to_fp32_and_keeps_fp32_state(
 def test_precision_is_parsed_and_recorded() -> None:
     """``--precision bf16`` (faked fast hardware) applies to ``--seed`` and ``--seeds`` runs,
     never to ``--reference-update``; ``auto`` resolves to what pays."""
-    from harness.config import UsageError, parse_command
+    from harness.config import parse_command
+    from harness.exits import UsageError
 
     native = {"SACBETA_FAKE_BF16": "native"}
     with pytest.MonkeyPatch.context() as mp:

@@ -32,9 +32,9 @@ def resolve_precision(
     requested = value_in(extra, "--precision") or "fp32"
     if requested == "fp32":
         return "fp32", extra
-    from harness.config import resolve_device
     from harness.machine import PrecisionError
     from harness.machine import resolve_precision as probe
+    from harness.resources import resolve_device
 
     device = resolve_device(value_in(extra, "--device") or "auto")
     try:

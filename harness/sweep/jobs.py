@@ -7,22 +7,13 @@ A run directory is ``done`` (``result.json``), ``unfinished`` (``config.json`` b
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from harness.exits import EXIT_DIVERGED, EXIT_OK, EXIT_USAGE
+from harness.io import json_object
 from harness.sweep.grid import RunSpec
-
-
-def read_json(path: Path) -> dict[str, Any] | None:
-    """Return the JSON object in ``path``, or ``None`` if missing/unreadable."""
-    try:
-        data = json.loads(path.read_text())
-    except (OSError, ValueError):
-        return None
-    return data if isinstance(data, dict) else None
 
 
 def run_state(run_dir: Path) -> str:
@@ -42,7 +33,7 @@ def run_state(run_dir: Path) -> str:
 def recorded_group(run_dir: Path) -> tuple[int, ...] | None:
     """The seeds of the group an unfinished run was trained in (``"group"`` in its
     ``config.json``, written by ``mujoco_sac.py --seeds``), or ``None`` for a single run."""
-    seeds = (read_json(run_dir / "config.json") or {}).get("group")
+    seeds = (json_object(run_dir / "config.json") or {}).get("group")
     if isinstance(seeds, list) and len(seeds) > 1 and all(type(s) is int for s in seeds):
         return tuple(seeds)
     return None
@@ -116,7 +107,8 @@ def classify(job: Job, rc: int, duration_s: float, root: Path) -> None:
     job.duration_s = duration_s
     why = _failure(rc)
     for run in job.runs:
-        run.result = None if rc == EXIT_USAGE else read_json(run.spec.run_dir(root) / "result.json")
+        result = run.spec.run_dir(root) / "result.json"
+        run.result = None if rc == EXIT_USAGE else json_object(result)
         if run.result is None:
             run.status, run.note = "failed", why
         else:

@@ -16,9 +16,9 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
-from harness.io import CHECKPOINT
+from harness.io import CHECKPOINT, json_object
 from harness.sweep.grid import RunSpec
-from harness.sweep.jobs import Job, RunOutcome, read_json, recorded_group, run_state
+from harness.sweep.jobs import Job, RunOutcome, recorded_group, run_state
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
 TRAIN_CMD_ENV = "SAC_TRAIN_CMD"
@@ -117,7 +117,7 @@ def _processes(
 def _read_skipped(skipped: Sequence[RunOutcome], root: Path) -> None:
     """Each skipped run's status, from its ``result.json``."""
     for run in skipped:
-        run.result = read_json(run.spec.run_dir(root) / "result.json")
+        run.result = json_object(run.spec.run_dir(root) / "result.json")
         if run.result is None:
             run.status, run.note = "unknown", "result.json unreadable; delete it to rerun"
         else:
