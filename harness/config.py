@@ -329,7 +329,7 @@ def validate(cfg: Config, members: int = 1) -> Config:
         f"--batch-size ({cfg.batch_size}) must not exceed --buffer-size ({cfg.buffer_size})",
     )
     obs_dim, act_dim = _check_task(cfg.task)
-    check_memory(cfg, obs_dim, act_dim, members)
+    check_memory(cfg.buffer_size, cfg.hidden_sizes, obs_dim, act_dim, members)
     check_device(cfg.device)
     return cfg
 

@@ -4,12 +4,10 @@ not killed later by Linux), the ``--device`` and the ``--threads``."""
 from __future__ import annotations
 
 import os
-from typing import TYPE_CHECKING, Any
+from collections.abc import Sequence
+from typing import Any
 
 from harness.exits import UsageError
-
-if TYPE_CHECKING:
-    from harness.config import Config
 
 
 def require(cond: bool, message: str) -> None:
@@ -34,7 +32,9 @@ def available_memory() -> int | None:
         return None
 
 
-def check_memory(cfg: Config, obs_dim: int, act_dim: int, members: int = 1) -> None:
+def check_memory(
+    buffer_size: int, hidden_sizes: Sequence[int], obs_dim: int, act_dim: int, members: int = 1
+) -> None:
     """Refuse replay buffers or networks (``members`` of each) larger than the memory available
     (:func:`available_memory`): Linux would kill the process once the buffers fill.
 
@@ -45,19 +45,19 @@ def check_memory(cfg: Config, obs_dim: int, act_dim: int, members: int = 1) -> N
     memory = available_memory()
     if memory is None:
         return
-    buffer = members * cfg.buffer_size * 8 * (2 * obs_dim + act_dim + 6)
+    buffer = members * buffer_size * 8 * (2 * obs_dim + act_dim + 6)
     runs = f" x {members} runs" if members > 1 else ""
     require(
         buffer <= memory,
-        f"--buffer-size {cfg.buffer_size}{runs} needs about {buffer / 2**30:.3g} GiB, more than "
+        f"--buffer-size {buffer_size}{runs} needs about {buffer / 2**30:.3g} GiB, more than "
         f"the {memory / 2**30:.3g} GiB of memory available",
     )
-    widths = [obs_dim + act_dim, *cfg.hidden_sizes, max(1, 2 * act_dim)]
+    widths = [obs_dim + act_dim, *hidden_sizes, max(1, 2 * act_dim)]
     weights = sum((a + 1) * b for a, b in zip(widths, widths[1:], strict=False))
     networks = members * 4 * weights * (3 * 3 + 2)
     require(
         networks <= memory,
-        f"--hidden-sizes {' '.join(map(str, cfg.hidden_sizes))} needs about "
+        f"--hidden-sizes {' '.join(map(str, hidden_sizes))} needs about "
         f"{networks / 2**30:.3g} GiB of weights, more than the {memory / 2**30:.3g} GiB of "
         "memory available",
     )
