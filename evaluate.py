@@ -3,6 +3,7 @@
 
     python evaluate.py experiments/Hopper-v4/beta_omt/seed_0
     python evaluate.py RUN --weights best --episodes 1 --filmstrip docs/hopper_filmstrip.png
+    python evaluate.py RUN --video hopper.mp4 --wandb   # also into the run's W&B run
 
 The policy is rebuilt from the run's ``config.json`` by the training code itself
 (``harness.policy.build_algorithm``: same registry, heads and action mapping) and the weights of
@@ -22,7 +23,7 @@ from collections.abc import Sequence
 
 from harness.cli import OneLineParser
 from harness.evaluation import PROG, evaluate
-from harness.exits import EXIT_INTERRUPTED, EXIT_USAGE, TianshouVersionError
+from harness.exits import EXIT_INTERRUPTED, EXIT_USAGE, TianshouVersionError, UsageError
 from harness.saved_run import EvalError, config_from_json, load_policy, read_run_config
 
 __all__ = ["build_parser", "config_from_json", "load_policy", "main", "read_run_config"]
@@ -53,7 +54,16 @@ rendered episodes (--video, --filmstrip):
   are not the scored episodes; their returns are printed and saved separately. The episode is
   simulated first; the frames are rendered afterwards from the recorded MuJoCo states.
   OpenGL backend: $MUJOCO_GL if set, else egl when an NVIDIA GPU is visible (osmesa if egl
-  fails), else osmesa (needs the system library: apt-get install libosmesa6)."""
+  fails), else osmesa (needs the system library: apt-get install libosmesa6).
+
+Weights & Biases (--wandb):
+  reopens the W&B run that --logger wandb trained (its id from result.json, or from the
+  checkpoint of an unfinished run; WANDB_MODE=offline needs no network) and logs the scored
+  numbers as eval/<weights>/return_mean, return_std, length_mean, length_std, episodes,
+  trained_env_step (<weights> gets _seed<N>, _stochastic, _rewind<K> as they apply), the
+  video as eval/<weights>/video and the filmstrip as eval/<weights>/filmstrip; the run's
+  summary status stays the training's. Refused (exit 2) without wandb, online without an API
+  key, for a run trained without W&B and for a run that is training."""
 
 
 class _Formatter(argparse.ArgumentDefaultsHelpFormatter, argparse.RawDescriptionHelpFormatter):
@@ -90,6 +100,7 @@ def build_parser() -> argparse.ArgumentParser:
     a("--fps", type=float, default=25.0, help="video frame rate; every k-th step, real time")
     a("--device", default="auto", help="auto, cpu, cuda, cuda:N")
     a("--threads", type=int, default=1, help="torch threads")
+    a("--wandb", action="store_true", help="also log all of it into the run's W&B run (below)")
     return p
 
 
@@ -106,7 +117,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     except FloatingPointError as exc:  # NonFiniteParameterError: NaN/inf distribution params
         print(f"{PROG}: error: the weights give {exc}", file=sys.stderr)
         return EXIT_USAGE
-    except TianshouVersionError as exc:
+    except (TianshouVersionError, UsageError) as exc:  # UsageError: W&B failed to reopen
         print(f"{PROG}: error: {exc}", file=sys.stderr)
         return EXIT_USAGE
     except KeyboardInterrupt:

@@ -236,7 +236,9 @@ class Driver:
         run.state.status = "finished"
         rows = run.log.progress.rows()
         step = self.counters().env_step
-        result = run.files.write_result(run.state, rows, step, self.wall(), run.placement)
+        result = run.files.write_result(
+            run.state, rows, step, self.wall(), run.placement, run.log.tracker_id
+        )
         run.log.finished(result)
 
     def diverge(self, run: Run, reason: str) -> None:
@@ -245,7 +247,9 @@ class Driver:
         step = self.counters().env_step
         run.state.status, run.state.reason, run.state.stop_step = "diverged", reason, step
         rows = run.log.progress.rows()
-        result = run.files.write_result(run.state, rows, step, self.wall(), run.placement)
+        result = run.files.write_result(
+            run.state, rows, step, self.wall(), run.placement, run.log.tracker_id
+        )
         run.log.diverged(reason, step, group=len(self.runs) > 1, result=result)
         self.stopped(run)
 

@@ -1,7 +1,7 @@
 """``evaluate.py``'s evaluation of a saved run: its inputs checked before anything runs, the
 scored episodes played exactly as training evaluates, the rendered ones
-(:mod:`harness.filming`), and ``eval_<weights>_<seed>[_stochastic][_rewind<K>].json``
-beside the run."""
+(:mod:`harness.filming`), ``eval_<weights>_<seed>[_stochastic][_rewind<K>].json`` beside
+the run and, with ``--wandb``, all of it in the run's W&B run (:func:`log_to_wandb`)."""
 
 from __future__ import annotations
 
@@ -28,6 +28,7 @@ from harness.saved_run import (
     require,
     resolve_device,
     trained_step,
+    wandb_id,
 )
 
 PROG = "evaluate.py"
@@ -61,6 +62,8 @@ class Plan:
     data: dict[str, Any]
     weights_path: str
     out: Outputs
+    wandb_id: str | None = None
+    """The W&B run to log into (``--wandb``)."""
 
 
 def check_inputs(args: argparse.Namespace) -> Plan:
@@ -70,6 +73,7 @@ def check_inputs(args: argparse.Namespace) -> Plan:
     data = read_run_config(run_dir)
     out = outputs_from_args(args)
     weights_path = os.path.join(run_dir, f"policy_{args.weights}.pt")
+    run_id = _check_wandb(run_dir, data) if args.wandb else None
     _check_not_training(run_dir, args.weights)
     hint = " (written when the run finishes; --weights best exists from the first evaluation)"
     require(
@@ -83,7 +87,29 @@ def check_inputs(args: argparse.Namespace) -> Plan:
             check_writable(run_dir)
         except OSError as exc:
             raise EvalError(f"cannot write the eval JSON into {run_dir}: {exc.strerror}") from None
-    return Plan(run_dir, data, weights_path, out)
+    return Plan(run_dir, data, weights_path, out, run_id)
+
+
+def _check_wandb(run_dir: str, data: dict[str, Any]) -> str:
+    """``--wandb``: wandb usable (:func:`harness.tracking.check_wandb`), the run not training
+    (its W&B run would be open twice) and its W&B run's id known; returns the id."""
+    from harness.exits import UsageError
+    from harness.runlock import held_by
+    from harness.tracking import check_wandb
+
+    try:
+        check_wandb("--wandb")
+    except UsageError as exc:
+        raise EvalError(str(exc)) from None
+    holder = held_by(run_dir)
+    require(
+        holder is None,
+        f"{run_dir} is training ({holder}): --wandb would reopen its W&B run beside the "
+        "training's; evaluate without --wandb, or wait",
+    )
+    run_id = wandb_id(run_dir, data)
+    require(run_id is not None, f"{run_dir} has no W&B run: train with --logger wandb")
+    return run_id
 
 
 def _check_not_training(run_dir: str, weights: str) -> None:
@@ -187,16 +213,56 @@ def evaluate(args: argparse.Namespace) -> int:
         rendered = rendered_episodes(algo, cfg.task, seed, plan.out)
         print_rendered(rendered, backend, seed)
         report["rendered"] = rendered_summary(rendered, backend, plan.out)
+    written: dict[str, Any] = {}
     if args.episodes:
         meta = dict(weights=args.weights, seed=seed, stochastic=args.stochastic, action=rule)
         meta.update(argv=args.argv)
         meta.update(device=str(device), threads=args.threads, wall_s=round(time.time() - t0, 3))
-        write_report(plan.run_dir, cfg, plan.data, {**meta, **report})
+        written = write_report(plan.run_dir, cfg, plan.data, {**meta, **report})
+    if plan.wandb_id:
+        other_seed = None if seed == cfg.seed else seed
+        tag = eval_tag(args.weights, other_seed, args.stochastic, args.rewind)
+        log_to_wandb(plan, cfg, tag, written, report.get("rendered", {}))
     return EXIT_OK
 
 
-def write_report(run_dir: str, cfg: Any, data: dict[str, Any], report: dict[str, Any]) -> None:
-    """``eval_<weights>_<seed>[_stochastic][_rewind<K>].json`` beside the run (atomic)."""
+WANDB_NUMBERS = ("return_mean", "return_std", "length_mean", "length_std", "episodes")
+"""The eval JSON's numbers logged by ``--wandb`` (with ``trained_env_step`` where known)."""
+
+
+def eval_tag(weights: str, seed: int | None, stochastic: bool, rewind: int) -> str:
+    """The W&B key prefix of an evaluation, ``eval/<tag>/``: the weights, then ``_seed<N>``
+    (``seed``: a ``--seed`` other than the run's), ``_stochastic``, ``_rewind<K>``."""
+    tag = weights + (f"_seed{seed}" if seed is not None else "")
+    return tag + ("_stochastic" if stochastic else "") + (f"_rewind{rewind}" if rewind else "")
+
+
+def log_to_wandb(
+    plan: Plan, cfg: Any, tag: str, written: dict[str, Any], rendered: dict[str, Any]
+) -> None:
+    """``--wandb``: the eval JSON's numbers (``written``), the video and the filmstrip
+    (``rendered``) into the run's W&B run (:func:`harness.tracking.log_evaluation`), holding
+    the run's lock meanwhile so that no training launch reopens it at the same time."""
+    from harness import runlock
+    from harness.tracking import log_evaluation
+
+    names = (*WANDB_NUMBERS, "trained_env_step")
+    numbers = {k: written[k] for k in names if isinstance(written.get(k), (int, float))}
+    media = {k: rendered[k] for k in ("video", "filmstrip") if k in rendered}
+    try:
+        with runlock.holding([plan.run_dir]):
+            log_evaluation(cfg, plan.run_dir, str(plan.wandb_id), tag, numbers, media)
+    except runlock.RunLocked as exc:
+        raise EvalError(f"--wandb: {exc}") from None
+    logged = ", ".join([*numbers, *media])
+    print(f"logged eval/{tag}/ ({logged}) to W&B run {plan.wandb_id}", flush=True)
+
+
+def write_report(
+    run_dir: str, cfg: Any, data: dict[str, Any], report: dict[str, Any]
+) -> dict[str, Any]:
+    """``eval_<weights>_<seed>[_stochastic][_rewind<K>].json`` beside the run (atomic); returns
+    what it holds."""
     from harness.io import write_json
 
     path = eval_json_path(
@@ -220,3 +286,4 @@ def write_report(run_dir: str, cfg: Any, data: dict[str, Any], report: dict[str,
     print(f"{'replaced' if existed else 'wrote'} {path}", flush=True)
     if data.get("env_backend") not in (None, full["env_backend"]):
         print(f"note: the run trained on {data['env_backend']} envs", flush=True)
+    return full

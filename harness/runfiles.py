@@ -155,9 +155,11 @@ class RunFiles:
         last_step: int,
         wall: float,
         placement: Placement,
+        wandb_id: str | None = None,
     ) -> dict[str, Any]:
         """``result.json`` of the run in ``state`` with the ``progress.csv`` ``rows``: status,
-        final and best return, speed, times (train, test, wall), where it ran and the group."""
+        final and best return, speed, times (train, test, wall), where it ran, the group and
+        its W&B run's id (``wandb_id``, :mod:`harness.tracking`; ``None`` without one)."""
         cfg = self.cfg
         best_row = max(rows, key=lambda r: float(r["test_return_mean"]), default=None)
         trained = last_step - cfg.start_steps
@@ -186,6 +188,7 @@ class RunFiles:
             "threads": placement.threads,
             "env_backend": placement.env_backend,
             "group": list(self.group),
+            "wandb_id": wandb_id,
         }
         if state.status == "finished":  # --keep-buffer with checkpoints: it can continue
             result["buffer_kept"] = cfg.keep_buffer and cfg.checkpoint

@@ -1,5 +1,6 @@
 """A saved run rebuilt for ``evaluate.py``: its ``config.json`` as a :class:`Config`, its
-policy weights loaded into the SAC the training code builds, the env step they were saved at.
+policy weights loaded into the SAC the training code builds, the env step they were saved at,
+the id of its W&B run.
 
 Every refusal is an :class:`EvalError`: bad input, reported as one line with exit code 2.
 """
@@ -149,12 +150,36 @@ def check_weights_config(saved: Any, cfg: Any, path: str) -> None:
             )
 
 
+def _result(run_dir: str) -> dict[str, Any]:
+    """``result.json`` of a finished run; ``{}`` where there is none or it is unreadable."""
+    from harness.io import json_object
+
+    return json_object(os.path.join(run_dir, "result.json")) or {}
+
+
+def wandb_id(run_dir: str, data: dict[str, Any]) -> str | None:
+    """The id of the run's W&B run (``--logger wandb``): ``result.json``'s ``wandb_id`` once
+    it finished, else that of its member in the group's ``checkpoint.pt`` (in the directory
+    of ``config.json``'s first seed); ``None`` where neither names one."""
+    found = _result(run_dir).get("wandb_id")
+    if isinstance(found, str) and found:
+        return found
+    from harness.checkpoint import CheckpointError, load
+    from harness.io import CHECKPOINT
+
+    group = data.get("group") or [data["seed"]]
+    path = os.path.join(os.path.dirname(os.path.abspath(run_dir)), f"seed_{group[0]}", CHECKPOINT)
+    if not os.path.exists(path):
+        return None
+    try:
+        members = load(path).get("members", [])
+    except CheckpointError:
+        return None
+    ids = [m.get("wandb_id") for m in members if m.get("seed") == data["seed"]]
+    return ids[0] if ids and isinstance(ids[0], str) else None
+
+
 def trained_step(run_dir: str, weights: str) -> int | None:
     """The env step of the saved weights, from ``result.json`` when the run finished."""
-    try:
-        with open(os.path.join(run_dir, "result.json")) as fh:
-            result = json.load(fh)
-    except (OSError, ValueError):
-        return None
-    value = result.get("final_env_step" if weights == "final" else "best_env_step")
+    value = _result(run_dir).get("final_env_step" if weights == "final" else "best_env_step")
     return value if isinstance(value, int) else None

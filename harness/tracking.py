@@ -22,6 +22,9 @@ a group cannot use, so this module calls ``wandb`` itself). Each run
   lacks; offline (``run.step`` 0), every row, which makes each offline file whole. (A run
   resumed with ``--logger wandb`` after launches without it gets every row the same way.)
 
+``evaluate.py --wandb`` reopens a run's W&B run afterwards (:func:`log_evaluation`) to add
+the evaluation's numbers, video and filmstrip; its status stays the training's.
+
 Files go to ``{run_dir}/wandb/``; ``WANDB_MODE=offline`` writes the run there alone (one
 ``offline-run-*`` directory per launch, the same id in each), for a later ``wandb sync``.
 Nothing here draws from, or leaves changed, the RNGs a run uses (:func:`rng_untouched`).
@@ -47,21 +50,21 @@ LOCAL_MODES = ("offline", "dryrun", "disabled")
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 
-def check_wandb() -> None:
-    """``--logger wandb`` before anything is written: wandb installed and, unless
-    ``WANDB_MODE`` is local, an API key configured (no network; W&B's own login prompts
-    where there is a terminal). Else :class:`UsageError`, one line."""
+def check_wandb(flag: str = "--logger wandb") -> None:
+    """``flag`` (``--logger wandb``, ``evaluate.py --wandb``) before anything is written: wandb
+    installed and, unless ``WANDB_MODE`` is local, an API key configured (no network; W&B's
+    own login prompts where there is a terminal). Else :class:`UsageError`, one line."""
     try:
         import wandb
     except ImportError:
-        raise UsageError(f"--logger wandb needs wandb: {INSTALL} (or pip install {PIN})") from None
+        raise UsageError(f"{flag} needs wandb: {INSTALL} (or pip install {PIN})") from None
     if os.environ.get("WANDB_MODE", "").lower() in LOCAL_MODES:
         return
     try:
         wandb.login(verify=False)
     except wandb.errors.Error as exc:
         raise UsageError(
-            f"--logger wandb: {exc} (or set WANDB_MODE=offline and `wandb sync` the runs later)"
+            f"{flag}: {exc} (or set WANDB_MODE=offline and `wandb sync` the runs later)"
         ) from None
 
 
@@ -204,3 +207,42 @@ class WandbRun:
         with rng_untouched():
             self.run.summary.update(summary)
             self.run.finish(exit_code=exit_code)
+
+
+def log_evaluation(
+    cfg: Config,
+    run_dir: str,
+    run_id: str,
+    tag: str,
+    numbers: dict[str, float],
+    media: dict[str, str],
+) -> None:
+    """``evaluate.py --wandb``: reopen the W&B run ``run_id`` of ``cfg`` (in ``run_dir``) and
+    log ``numbers`` as ``eval/{tag}/{name}`` and ``media`` (``video``: an .mp4 or .gif,
+    ``filmstrip``: a .png) as ``eval/{tag}/{kind}``, at the run's next step; then finish it
+    (exit code 0). The summary's ``status`` stays the training's. W&B's failure to start is a
+    :class:`UsageError`."""
+    import wandb
+
+    with rng_untouched():
+        try:
+            run = wandb.init(
+                dir=os.path.abspath(run_dir),
+                id=run_id,
+                resume="allow",
+                reinit="create_new",
+                settings=_settings(wandb),
+                **identity(cfg),
+            )
+        except (wandb.errors.Error, OSError, TimeoutError) as exc:
+            raise UsageError(f"cannot reopen the W&B run {run_id} of {run_dir}: {exc}") from None
+        data: dict[str, Any] = {f"eval/{tag}/{k}": v for k, v in numbers.items()}
+        data.update({f"eval/{tag}/{k}": _medium(wandb, k, path) for k, path in media.items()})
+        run.log(data)
+        run.finish(exit_code=0)
+
+
+def _medium(wandb: Any, kind: str, path: str) -> Any:
+    """A rendered file as W&B media: the video as ``wandb.Video``, the filmstrip as
+    ``wandb.Image``."""
+    return wandb.Video(path) if kind == "video" else wandb.Image(path)

@@ -3,6 +3,7 @@
 Every test runs ``mujoco_sac.py`` with ``WANDB_MODE=offline`` (real ``wandb``, no network)
 and reads each run's ``run-<id>.wandb`` file: W&B's record log (LevelDB's log format behind a
 ``:W&B`` header) of ``wandb.proto`` ``Record`` messages, the data ``wandb sync`` uploads.
+The last tests reopen a run with ``evaluate.py --wandb`` and read its second file.
 """
 
 from __future__ import annotations
@@ -18,9 +19,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import pytest
 import torch
 from wandb.proto import wandb_internal_pb2 as pb
 
+from harness import render, runlock
 from harness.io import PROGRESS_COLUMNS
 from tests.helpers import ROOT, TINY, read_progress, run_cli, without_time
 from tests.test_resume import KILL_AT_DRAW, KILLED_AT_DRAW
@@ -257,3 +260,88 @@ def test_online_without_an_api_key_exits_2(tmp_path: Path) -> None:
     (line,) = proc.stderr.strip().splitlines()
     assert "wandb login" in line and "WANDB_MODE=offline" in line
     assert not (tmp_path / "runs").exists()
+
+
+def evaluate_cli(*args: str, env: dict[str, str], code: str | None = None) -> Any:
+    """``evaluate.py`` in a subprocess with ``env`` (``code``: run it through ``python -c``,
+    ``evaluate.main()`` at its end), no API key in the environment."""
+    full = {**os.environ, "TF_CPP_MIN_LOG_LEVEL": "3", **env}
+    full.pop("WANDB_API_KEY", None)
+    head = ["-c", code] if code else [str(ROOT / "evaluate.py")]
+    cmd = [sys.executable, *head, *args]
+    return subprocess.run(cmd, cwd=ROOT, env=full, capture_output=True, text=True, timeout=300)
+
+
+EVAL_NUMBERS = ("return_mean", "return_std", "length_mean", "length_std", "episodes")
+
+
+def test_evaluate_logs_into_the_training_wandb_run(tmp_path: Path) -> None:
+    """``result.json`` keeps the W&B run's id, and ``evaluate.py --wandb --video x.gif``
+    reopens that run (offline: a second file of the same id, name and group) to log the eval
+    JSON's numbers under ``eval/final/``, the video and the filmstrip as media files, then
+    finishes it (exit code 0) without touching its status. Without an OpenGL backend the
+    numbers are checked and the media part is skipped."""
+    env = wandb_env(tmp_path)
+    proc = run_cli(*TINY, "--logger", "wandb", "--logdir", str(tmp_path), env=env)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    d = seed_dir(tmp_path, 0)
+    (trained,) = offline_runs(d)
+    assert json.loads((d / "result.json").read_text())["wandb_id"] == trained.run.run_id
+
+    _, no_gl = render.pick_gl_backend(os.environ)
+    media = ["--video", str(tmp_path / "x.gif"), "--filmstrip", str(tmp_path / "x.png")]
+    args = ["--wandb", "--episodes", "2", *([] if no_gl else [*media, "--max-steps", "20"])]
+    proc = evaluate_cli(str(d), *args, env=env)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    old, new = offline_runs(d)
+    assert old.path == trained.path and new.run.run_id == trained.run.run_id
+    assert new.run.display_name == trained.run.display_name
+    assert new.run.run_group == trained.run.run_group and new.run.project == trained.run.project
+    evaluation = json.loads((d / "eval_final_0.json").read_text())
+    (row,) = new.history
+    for name in (*EVAL_NUMBERS, "trained_env_step"):
+        assert row[f"eval/final/{name}"] == evaluation[name], name
+    assert evaluation["trained_env_step"] == 600
+    assert new.exit_code == 0 and "status" not in new.summary  # the training's status stays
+    if no_gl:
+        pytest.skip(f"numbers checked; no video: no OpenGL backend renders MuJoCo here: {no_gl}")
+    for kind, media_type, path in (
+        ("video", "video-file", "x.gif"),
+        ("filmstrip", "image-file", "x.png"),
+    ):
+        assert row[f"eval/final/{kind}._type"] == media_type
+        logged = new.path / "files" / row[f"eval/final/{kind}.path"]
+        assert logged.read_bytes() == (tmp_path / path).read_bytes()
+
+
+def test_evaluate_wandb_refusals(tmp_path: Path) -> None:
+    """``evaluate.py --wandb`` exits 2 with one line, before it evaluates and without writing
+    a ``wandb/`` directory: on a run trained without W&B (``result.json``'s ``wandb_id``
+    null), on a run whose lock another process holds (training), without wandb installed, and
+    online without an API key."""
+    proc = run_cli(*TINY, "--logdir", str(tmp_path / "runs"))
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    d = seed_dir(tmp_path / "runs", 0)
+    assert json.loads((d / "result.json").read_text())["wandb_id"] is None
+    env = wandb_env(tmp_path)
+
+    def refused(code: str | None = None, **more: str) -> str:
+        proc = evaluate_cli(str(d), "--wandb", env={**env, **more}, code=code)
+        assert proc.returncode == 2, proc.stderr[-3000:]
+        (line,) = proc.stderr.strip().splitlines()
+        assert not (d / "wandb").exists() and not (d / "eval_final_0.json").exists()
+        return line
+
+    assert refused() == f"evaluate.py: error: {d} has no W&B run: train with --logger wandb"
+    held = runlock.acquire([str(d)])
+    try:
+        assert f"{d} is training (pid {os.getpid()} " in refused()
+    finally:
+        runlock.release(held)
+    no_wandb = "import sys; sys.modules['wandb'] = None; import evaluate; sys.exit(evaluate.main())"
+    assert refused(no_wandb) == (
+        'evaluate.py: error: --wandb needs wandb: pip install -e ".[wandb]" '
+        "(or pip install wandb==0.32.0)"
+    )
+    online = refused(WANDB_MODE="online", NETRC=str(tmp_path / "no-netrc"))
+    assert "wandb login" in online and "WANDB_MODE=offline" in online
