@@ -36,7 +36,7 @@ from harness.config import Config
 from harness.driver import Driver, Run, launch
 from harness.envs import make_envs
 from harness.policy import NonFiniteParameterError, build_algorithm
-from harness.runlog import LOSS_COLUMNS
+from harness.runlog import LOSS_COLUMNS, format_duration
 from harness.runstate import Counters
 from harness.seeding import derive_seed, seed_everything
 
@@ -119,9 +119,15 @@ class ReferenceRun(Driver):
             show_progress=self.cfg.progress_bar,
             verbose=False,
         )
-        trainer = compat.CountedTrainer(self.algo, params, check_losses)
+        trainer = compat.CountedTrainer(self.algo, params, check_losses, self.eta_text)
         trainer.start(counters, self.run.state.best)
         return trainer
+
+    def eta_text(self, env_step: int) -> str:
+        """The run's time left at ``env_step`` (``--`` before a rate), for Tianshou's bar:
+        ``ETA=3h07m`` in its postfix."""
+        seconds = self.pace.eta_now(env_step)
+        return "--" if seconds is None else format_duration(seconds)
 
     # -- the path's part of the driver --------------------------------------------------
     def counters(self) -> Counters:

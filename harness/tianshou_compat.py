@@ -176,8 +176,9 @@ def load_alpha_optimizer_state(algo: SAC, state: dict[str, Any] | None) -> None:
 class CountedTrainer(OffPolicyTrainer):
     """Tianshou's off-policy trainer that starts at given :class:`Counters` and best, reports
     them, times its evaluations, checks each update's losses with ``check_losses(losses,
-    env_step)`` (raising stops the run) and logs the update statistics against the env step;
-    training, collection and testing are Tianshou's."""
+    env_step)`` (raising stops the run), logs the update statistics against the env step and
+    shows ``eta(env_step)`` on its progress bar; training, collection and testing are
+    Tianshou's."""
 
     eval_time = 0.0
 
@@ -186,9 +187,18 @@ class CountedTrainer(OffPolicyTrainer):
         algorithm: Any,
         params: Any,
         check_losses: Callable[[dict[str, Any], int], None] | None = None,
+        eta: Callable[[int], str] | None = None,
     ) -> None:
         super().__init__(algorithm, params)
         self.check_losses = check_losses
+        self.eta = eta
+
+    def _create_epoch_pbar_data_dict(self, training_step_result: Any) -> dict[str, str]:
+        """Tianshou's bar postfix, with ``ETA``: ``eta(env_step)``, the run's time left."""
+        data = super()._create_epoch_pbar_data_dict(training_step_result)
+        if self.eta is not None:
+            data["ETA"] = self.eta(self._env_step)
+        return data
 
     def start(self, counters: Counters, best: dict[str, Any]) -> None:
         self._env_step, self._epoch = counters.env_step, counters.epoch

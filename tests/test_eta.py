@@ -75,3 +75,14 @@ def test_every_console_line_and_the_bar_carry_the_eta(tmp_path) -> None:
     assert etas[:2] == ["--", "--"] and etas[-2:] == ["0s", "0s"]
     assert etas[2] == etas[3] and etas[2] != "--"  # one figure per group
     assert re.search(r"ETA \d", proc.stderr) and "Epoch #2" in proc.stderr
+
+
+def test_the_reference_paths_bar_carries_the_eta(tmp_path) -> None:
+    """``--reference-update --progress-bar``: Tianshou's own bar shows the run's ETA in its
+    postfix, and the console lines carry it as the engine's do."""
+    args = [*TINY, "--reference-update", "--progress-bar", "--logdir", str(tmp_path)]
+    proc = run_cli(*args)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    lines = [line for line in proc.stdout.splitlines() if "env_step" in line]
+    assert lines and all(LINE.match(line) for line in lines), lines
+    assert re.search(r"ETA=\d+[smhd]", proc.stderr), proc.stderr[-2000:]
