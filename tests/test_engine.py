@@ -46,6 +46,7 @@ RESULT_KEYS = {
     "final_return_std", "final_env_step", "best_return_mean", "best_env_step", "last_step",
     "steps_per_s", "train_time_s", "test_time_s", "wall_time_s", "refill_steps",
     "inexact_resumes", "snapshot_resumes", "device", "threads", "env_backend", "group",
+    "wandb_id",
 }  # fmt: skip
 """``result.json``'s keys (finished runs add ``"buffer_kept"``)."""
 
@@ -114,6 +115,7 @@ def test_group_writes_ordinary_run_dirs(pair: Config) -> None:
         assert rows[0]["critic1_loss"] == "" and float(rows[-1]["critic1_loss"]) > 0
         result = json.loads((d / "result.json").read_text())
         assert set(result) == RESULT_KEYS | {"buffer_kept"}
+        assert result["wandb_id"] is None  # --logger tensorboard
         assert result["status"] == "finished" and result["seed"] == seed
         assert result["last_step"] == 600 and result["final_env_step"] == 600
         assert result["final_return_mean"] == float(rows[-1]["test_return_mean"])
