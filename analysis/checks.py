@@ -13,12 +13,11 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from analysis.runs import Run, warn
+from campaign.manifest import MANIFEST
 from harness.settings import differences
 
 #: Settings that differ between the seeds of one cell by design.
 PER_SEED = frozenset({"seed"})
-#: A campaign's manifest, beside its ``runs/`` root (``campaign/manifest.py``).
-MANIFEST = "campaign.toml"
 
 
 def settings_differences(runs: Sequence[Run]) -> list[str]:

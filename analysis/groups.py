@@ -32,11 +32,11 @@ from pathlib import Path
 from typing import Any
 
 import paper_results as paper
+from campaign.manifest import MANIFEST
 from harness.machine import describe_cpu
 
 #: The project's VM: the cores its campaigns share (a group on one core takes half of it).
 VM_CORES = 2
-MANIFEST = "campaign.toml"
 
 
 @dataclass(frozen=True)
