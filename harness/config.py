@@ -264,6 +264,18 @@ def _tracking_flags(p: argparse.ArgumentParser) -> None:
     a("--wandb-tags", nargs="*", default=[], metavar="TAG", help="W&B tags of every run")
 
 
+def _check_tracking(cfg: Config) -> None:
+    """The W&B flags go with ``--logger wandb``; W&B takes tags of 1 to 64 characters."""
+    given = [f for f in ("project", "entity", "group") if getattr(cfg, f"wandb_{f}") is not None]
+    given += ["tags"] if cfg.wandb_tags else []
+    require(
+        cfg.logger == "wandb" or not given,
+        f"--wandb-{given[0] if given else ''} needs --logger wandb",
+    )
+    for tag in cfg.wandb_tags:
+        require(1 <= len(tag) <= 64, f"--wandb-tags: a W&B tag has 1 to 64 characters, not {tag!r}")
+
+
 def validate(cfg: Config, members: int = 1) -> Config:
     """Check a config for impossible values (``members``: runs in the process, each with its
     own buffer and networks); raises :class:`UsageError`."""
@@ -271,6 +283,7 @@ def validate(cfg: Config, members: int = 1) -> Config:
     from distributions.registry import FAMILIES
 
     require(cfg.dist in FAMILIES, f"unknown dist {cfg.dist!r}; choose from {sorted(FAMILIES)}")
+    _check_tracking(cfg)
     allowed = FAMILIES[cfg.dist].ablations
     for opt in cfg.ablation:
         require(

@@ -244,6 +244,7 @@ def log_to_wandb(
     (``rendered``) into the run's W&B run (:func:`harness.tracking.log_evaluation`), holding
     the run's lock meanwhile so that no training launch reopens it at the same time."""
     from harness import runlock
+    from harness.io import json_object
     from harness.tracking import log_evaluation
 
     names = (*WANDB_NUMBERS, "trained_env_step")
@@ -251,7 +252,9 @@ def log_to_wandb(
     media = {k: rendered[k] for k in ("video", "filmstrip") if k in rendered}
     try:
         with runlock.holding([plan.run_dir]):
-            log_evaluation(cfg, plan.run_dir, str(plan.wandb_id), tag, numbers, media)
+            result = json_object(os.path.join(plan.run_dir, "result.json")) or {}
+            diverged = result.get("status") == "diverged"  # W&B keeps it failed
+            log_evaluation(cfg, plan.run_dir, str(plan.wandb_id), tag, numbers, media, diverged)
     except runlock.RunLocked as exc:
         raise EvalError(f"--wandb: {exc}") from None
     logged = ", ".join([*numbers, *media])

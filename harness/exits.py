@@ -11,11 +11,15 @@ Imports nothing (no torch, Tianshou or TensorFlow), so every CLI can use it befo
                            tables were written (problems with the data are warnings).
 ``EXIT_USAGE`` (2)         Bad input, with one line ``prog: error: ...`` on stderr and
                            nothing started: unknown or invalid flags (``OneLineParser``).
-                           ``mujoco_sac.py``: also an unusable checkpoint for ``--resume`` and
-                           out of memory. ``evaluate.py``: not a run directory, a missing or
+                           ``mujoco_sac.py``: also an unusable checkpoint for ``--resume``,
+                           out of memory, a run another process holds, ``--logger wandb``
+                           without wandb or (online) an API key; a W&B run that fails to
+                           start exits 2 after the run's files are written (continue with
+                           ``--resume``). ``evaluate.py``: not a run directory, a missing or
                            unreadable checkpoint, weights giving NaN/inf distribution
-                           parameters. ``sweep.py``: also ``--ray`` without the ``ray``
-                           package. ``plot.py``: also a ``--root`` that is not a directory.
+                           parameters, ``--wandb`` without wandb or a W&B run.
+                           ``sweep.py``: also ``--ray`` without the ``ray`` package.
+                           ``plot.py``: also a ``--root`` that is not a directory.
 ``EXIT_DIVERGED`` (3)      ``mujoco_sac.py`` only: a run (any member of a group) diverged --
                            a NaN or inf loss, gradient or parameter; its ``result.json`` has
                            status ``diverged`` and says where. The sweep records such a run

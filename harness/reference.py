@@ -119,7 +119,8 @@ class ReferenceRun(Driver):
             show_progress=self.cfg.progress_bar,
             verbose=False,
         )
-        trainer = compat.CountedTrainer(self.algo, params, check_losses, self.eta_text)
+        eta = self.eta_text if self.cfg.progress_bar else None
+        trainer = compat.CountedTrainer(self.algo, params, check_losses, eta)
         trainer.start(counters, self.run.state.best)
         return trainer
 

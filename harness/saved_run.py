@@ -167,7 +167,9 @@ def wandb_id(run_dir: str, data: dict[str, Any]) -> str | None:
     from harness.checkpoint import CheckpointError, load
     from harness.io import CHECKPOINT
 
-    group = data.get("group") or [data["seed"]]
+    seed, group = data.get("seed"), data.get("group") or [data.get("seed")]
+    if not isinstance(seed, int) or not isinstance(group, list) or not group:
+        return None  # a malformed config.json: refused later, by config_from_json
     path = os.path.join(os.path.dirname(os.path.abspath(run_dir)), f"seed_{group[0]}", CHECKPOINT)
     if not os.path.exists(path):
         return None
@@ -175,7 +177,7 @@ def wandb_id(run_dir: str, data: dict[str, Any]) -> str | None:
         members = load(path).get("members", [])
     except CheckpointError:
         return None
-    ids = [m.get("wandb_id") for m in members if m.get("seed") == data["seed"]]
+    ids = [m.get("wandb_id") for m in members if m.get("seed") == seed]
     return ids[0] if ids and isinstance(ids[0], str) else None
 
 

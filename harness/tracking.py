@@ -106,7 +106,8 @@ def identity(cfg: Config) -> dict[str, Any]:
 
 def _settings(wandb: Any) -> Any:
     """No console capture (K runs share one stdout), quiet, git read from this checkout."""
-    git = {"git_root": ROOT} if os.path.isdir(os.path.join(ROOT, ".git")) else {"disable_git": True}
+    in_git = os.path.exists(os.path.join(ROOT, ".git"))  # a worktree's .git is a file
+    git = {"git_root": ROOT} if in_git else {"disable_git": True}
     return wandb.Settings(console="off", quiet=True, **git)
 
 
@@ -216,11 +217,13 @@ def log_evaluation(
     tag: str,
     numbers: dict[str, float],
     media: dict[str, str],
+    diverged: bool = False,
 ) -> None:
     """``evaluate.py --wandb``: reopen the W&B run ``run_id`` of ``cfg`` (in ``run_dir``) and
     log ``numbers`` as ``eval/{tag}/{name}`` and ``media`` (``video``: an .mp4 or .gif,
     ``filmstrip``: a .png) as ``eval/{tag}/{kind}``, at the run's next step; then finish it
-    (exit code 0). The summary's ``status`` stays the training's. W&B's failure to start is a
+    as training left it (exit code 0, or 3 for a ``diverged`` run: W&B keeps it failed). The
+    summary's ``status`` stays the training's. W&B's failure to start is a
     :class:`UsageError`."""
     import wandb
 
@@ -239,7 +242,7 @@ def log_evaluation(
         data: dict[str, Any] = {f"eval/{tag}/{k}": v for k, v in numbers.items()}
         data.update({f"eval/{tag}/{k}": _medium(wandb, k, path) for k, path in media.items()})
         run.log(data)
-        run.finish(exit_code=0)
+        run.finish(exit_code=EXIT_DIVERGED if diverged else 0)
 
 
 def _medium(wandb: Any, kind: str, path: str) -> Any:

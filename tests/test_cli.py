@@ -106,6 +106,8 @@ BAD_INPUT = [
     (["--ablation", "bogus"], "ablation 'bogus' does not apply"),
     (["--batch-size", "0"], "--batch-size must be positive"),
     (["--total-steps", "-5"], "--total-steps must be positive"),
+    (["--wandb-project", "p"], "--wandb-project needs --logger wandb"),
+    (["--logger", "wandb", "--wandb-tags", "t" * 65], "a W&B tag has 1 to 64 characters"),
     (["--epoch-steps", "0"], "--epoch-steps must be positive"),
     (["--hidden-sizes", "0", "4"], "--hidden-sizes must be positive"),
     (["--start-steps", "700"], "must be below --total-steps"),

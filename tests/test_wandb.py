@@ -155,7 +155,7 @@ def test_group_logs_one_offline_run_per_member(tmp_path: Path) -> None:
     assert len(ids) == 2
     assert set(ROOT.iterdir()) == before  # nothing of W&B in the repository
 
-    plain = run_cli(*args, "--logdir", str(tmp_path / "tb"))
+    plain = run_cli(*TINY, "--seeds", "0", "1", "--logdir", str(tmp_path / "tb"))  # no W&B flags
     assert plain.returncode == 0, plain.stderr[-3000:]
     for seed in (0, 1):
         assert not (seed_dir(tmp_path / "tb", seed) / "wandb").exists()
