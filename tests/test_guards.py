@@ -144,14 +144,17 @@ def test_kill_9_leaves_no_stale_lock(tmp_path: Path) -> None:
 
 def test_a_group_with_one_member_held_takes_nothing(tmp_path: Path) -> None:
     root = tmp_path / "runs"
-    held = _popen(*[*TINY, "--dist", "beta_omt", "--seed", "1"], "--logdir", str(root))
+    # seed 1 trains long enough to be held while the group starts (killed afterwards)
+    held_args = [*TINY, "--dist", "beta_omt", "--seed", "1", "--total-steps", "100000"]
+    held = _popen(*held_args, "--logdir", str(root))
     try:
         _wait_for(_run_dir(root, 1) / "config.json")
         group = run_cli(*TINY, "--dist", "beta_omt", "--seeds", "0", "1", "--logdir", str(root))
         assert group.returncode == 2 and "seed_1 is in use by pid" in group.stderr
         assert not _run_dir(root, 0).exists()  # seed 0 was neither made nor locked
     finally:
-        held.wait(timeout=300)
+        held.kill()
+        held.wait(timeout=60)
 
 
 def test_a_second_sweep_on_the_same_logdir_is_refused(tmp_path: Path) -> None:
