@@ -3,10 +3,10 @@
 ``tests/fixtures/analysis/mini`` is a small committed campaign (synthetic runs: two tasks,
 Beta-OMT, TanhNormal and Normal, a ``no_clip`` ablation with a diverged seed, and one run in
 flight outside the manifest). ``tests/fixtures/analysis/expected`` holds what ``plot.py``
-wrote for it before the analysis moved into ``analysis/`` (``--bootstrap-reps 200 --formats
+writes for it (``--bootstrap-reps 200 --formats
 png``), the PNGs included (byte-stable on one machine kind and library set), and the two
-summary blocks of ``python -m analysis.summarize``. Then a partial Ant campaign as issue 36's
-runs it: a 10⁶-style group in flight, a group not started, Fig. 2's baseline cut to the
+summary blocks of ``python -m analysis.summarize``. Then a partial campaign like
+``results/ant1m``: a 10⁶-style group in flight, a group not started, Fig. 2's baseline cut to the
 ablations' horizon, a resume from a snapshot and a cell whose runs differ in settings.
 """
 
